@@ -1,17 +1,9 @@
-"""Maps the repository's layer folders onto one import package, `spinal` (metadata is in pyproject.toml).
+"""Installs the one import package, `spinal`, whose layers are the repository's top-level folders.
 
-setuptools' pyproject tables cannot prefix discovered packages, so this one computation lives here.
+`spinal/` holds a symlink to each layer folder, so the package is an ordinary directory tree that the
+import system, setuptools and static tools (grimp, import-linter) all read the same way.
 """
 
 from setuptools import find_packages, setup
 
-LAYERS = ("rt", "firmware_host", "policies", "device_sim", "tools")
-
-packages = ["spinal"]
-for layer in LAYERS:
-    packages += [f"spinal.{layer}"] + [f"spinal.{layer}.{sub}" for sub in find_packages(layer)]
-
-setup(
-    packages=packages,
-    package_dir={"spinal": "spinal", **{f"spinal.{layer}": layer for layer in LAYERS}},
-)
+setup(packages=find_packages(include=["spinal", "spinal.*"]))

@@ -4,6 +4,7 @@ pty in one JSON line, ROBOTIS' SDK pings the devices on it, and fault requests o
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import select
@@ -47,12 +48,14 @@ def served() -> Iterator[tuple[subprocess.Popen[str], dict]]:
             f.close()
 
 
-def ping(port: sdk.PortHandler, dxl_id: int, tries: int = 8) -> tuple[int, int, int]:
-    """(model number, result, error byte) of a Ping, tried a few times as a host would on a loaded
-    machine (the SDK waits about 16 ms for a reply)."""
-    for _ in range(tries):
+def ping(port: sdk.PortHandler, dxl_id: int, tries: int = 8, within_s: float = 10.0) -> tuple[int, int, int]:
+    """(model number, result, error byte) of a Ping, tried at least `tries` times and for up to
+    `within_s` as a host would on a loaded machine (the SDK waits about 16 ms for a reply; a busy
+    machine can keep the emulator from answering for longer than eight of those)."""
+    end = time.monotonic() + within_s
+    for attempt in itertools.count(1):
         model, result, error = PH.ping(port, dxl_id)
-        if result == sdk.COMM_SUCCESS:
+        if result == sdk.COMM_SUCCESS or (attempt >= tries and time.monotonic() > end):
             break
     return model, result, error
 
@@ -74,7 +77,7 @@ def test_serve_soft_names_its_pty_and_takes_faults(served: tuple[subprocess.Pope
         assert ping(port, 20) == (0xF102, sdk.COMM_SUCCESS, 0)
         assert ping(port, 1) == (1020, sdk.COMM_SUCCESS, 0)
         request(proc, {"device": "tracker", "fault": "silent"})
-        assert ping(port, 20, tries=3)[1] == sdk.COMM_RX_TIMEOUT
+        assert ping(port, 20, tries=3, within_s=0)[1] == sdk.COMM_RX_TIMEOUT
         assert ping(port, 11) == (0xF101, sdk.COMM_SUCCESS, 0)
         request(proc, {"device": "P1", "fault": "hardware_error", "bits": 0x40})
         assert ping(port, 11) == (0xF101, sdk.COMM_SUCCESS, 0x80), "the alert bit is set"
