@@ -14,7 +14,6 @@ the bitrate.
 
 from __future__ import annotations
 
-import binascii
 import enum
 import logging
 import os
@@ -29,7 +28,14 @@ from typing import Final, Self
 
 import can
 
-from spinal.firmware_host.transports.frames import ERROR, EXTENDED, REMOTE, Batch, Frame
+from spinal.firmware_host.protocols.slcan import (
+    SHAPES,
+    SlcanSyntaxError,
+    format_frame,
+    parse_frame,
+    parse_plain_eight,
+)
+from spinal.firmware_host.transports.frames import ERROR, EXTENDED, REMOTE, Batch, Frame, flags_of
 
 logger = logging.getLogger(__name__)
 
@@ -54,41 +60,9 @@ BITRATES: Final[dict[bytes, int]] = {
 """Lawicel ``Sn`` codes (python-can labels ``S7`` as 750 kbit/s; the Lawicel manuals say 800)."""
 
 _HEX: Final = frozenset(b"0123456789abcdefABCDEF")
-_DLC_DIGITS: Final = frozenset(b"012345678")
 _LINE_ENDS: Final = (b"\r", b"\a")
 _TX_ACK: Final = {False: b"z\r", True: b"Z\r"}
 _STATUS_DATA_OVERRUN: Final = 0x08
-_TIMESTAMP_WRAP_MS: Final = 60_000
-
-
-@dataclass(frozen=True)
-class _FrameKind:
-    """Layout of one Lawicel frame command, so parsing and encoding share a single table."""
-
-    letter: bytes
-    id_digits: int
-    extended: bool
-    remote: bool
-
-    @property
-    def max_id(self) -> int:
-        return 0x1FFF_FFFF if self.extended else 0x7FF
-
-
-_FRAME_KINDS: Final = {
-    k.letter: k
-    for k in (
-        _FrameKind(b"t", 3, extended=False, remote=False),
-        _FrameKind(b"T", 8, extended=True, remote=False),
-        _FrameKind(b"r", 3, extended=False, remote=True),
-        _FrameKind(b"R", 8, extended=True, remote=True),
-    )
-}
-_KIND_BY_FLAGS: Final = {(k.extended, k.remote): k for k in _FRAME_KINDS.values()}
-
-
-class SlcanSyntaxError(ValueError):
-    """A frame line that does not follow the Lawicel grammar (answered with BEL by the adapter)."""
 
 
 class ChannelState(enum.StrEnum):
@@ -162,69 +136,35 @@ class _Counters:
     internal_errors: int = 0
 
 
-def _is_hex(digits: bytes) -> bool:
-    return bool(digits) and all(c in _HEX for c in digits)
-
-
 def decode_frame(line: bytes) -> can.Message:
-    """Parse a ``t``/``T``/``r``/``R`` line (without CR) strictly; python-can's parser is lax."""
-    kind = _FRAME_KINDS.get(line[:1])
-    if kind is None:
-        raise SlcanSyntaxError(f"not a frame command: {line[:1]!r}")
-    id_digits = line[1 : 1 + kind.id_digits]
-    dlc_digit = line[1 + kind.id_digits : 2 + kind.id_digits]
-    payload = line[2 + kind.id_digits :]
-    if len(id_digits) != kind.id_digits or not _is_hex(id_digits):
-        raise SlcanSyntaxError(f"bad identifier {id_digits!r}")
-    can_id = int(id_digits, 16)
-    if can_id > kind.max_id:
-        raise SlcanSyntaxError(f"identifier 0x{can_id:X} out of range")
-    if len(dlc_digit) != 1 or dlc_digit[0] not in _DLC_DIGITS:
-        raise SlcanSyntaxError(f"bad length digit {dlc_digit!r}")
-    dlc = int(dlc_digit)
-    if kind.remote:
-        if payload:
-            raise SlcanSyntaxError("remote frame carries data")
-        data = b""
-    else:
-        if len(payload) != 2 * dlc or (payload and not _is_hex(payload)):
-            raise SlcanSyntaxError(f"data {payload!r} does not match length {dlc}")
-        data = bytes.fromhex(payload.decode("ascii"))
+    """A frame line the host sent (without CR), parsed by the shared codec, as a Message."""
+    arb_id, data, flags = parse_frame(line)
+    remote = bool(flags & REMOTE)
     return can.Message(
-        arbitration_id=can_id,
-        is_extended_id=kind.extended,
-        is_remote_frame=kind.remote,
-        dlc=dlc,
-        data=data,
+        arbitration_id=arb_id,
+        is_extended_id=bool(flags & EXTENDED),
+        is_remote_frame=remote,
+        dlc=len(data),
+        data=b"" if remote else data,
     )
 
 
 def encode_frame(msg: can.Message, timestamp_ms: int | None = None) -> bytes:
-    """Format a classic CAN frame as a Lawicel line (without CR); ValueError if it cannot be."""
-    if msg.is_fd or msg.is_error_frame:
-        raise ValueError("classic SLCAN carries neither CAN FD nor error frames")
-    kind = _KIND_BY_FLAGS[msg.is_extended_id, msg.is_remote_frame]
-    if not 0 <= msg.arbitration_id <= kind.max_id:
-        raise ValueError(f"identifier 0x{msg.arbitration_id:X} does not fit {kind.letter!r}")
-    dlc = msg.dlc if kind.remote else len(msg.data)
-    if not 0 <= dlc <= 8:
-        raise ValueError(f"length {dlc} exceeds classic CAN")
-    line = b"%s%0*X%d" % (kind.letter, kind.id_digits, msg.arbitration_id, dlc)
-    if not kind.remote:
-        line += bytes(msg.data).hex().upper().encode("ascii")
-    if timestamp_ms is not None:
-        line += b"%04X" % (timestamp_ms % _TIMESTAMP_WRAP_MS)
-    return line
+    """A classic CAN Message as a Lawicel line (without CR); ValueError if it cannot be one."""
+    if msg.is_fd:
+        raise ValueError("classic SLCAN carries no CAN FD frames")
+    data = bytes(msg.dlc) if msg.is_remote_frame else bytes(msg.data)
+    return format_frame(msg.arbitration_id, data, flags_of(msg), timestamp_ms)
 
 
 def corrupt_frame(line: bytes, kind: Corruption) -> bytes:
     """Turn a valid frame line into the malformed variant ``kind`` describes."""
-    frame = _FRAME_KINDS[line[:1]]
+    id_digits = SHAPES[line[0]][0]
     if kind is Corruption.BAD_HEX:
-        return line[:1] + b"G" * frame.id_digits + line[1 + frame.id_digits :]
+        return line[:1] + b"G" * id_digits + line[1 + id_digits :]
     if kind is Corruption.NON_ASCII:
         return line[:1] + b"\xff" + line[2:]
-    pos = 1 + frame.id_digits
+    pos = 1 + id_digits
     claimed = int(line[pos : pos + 1]) + 1
     return line[:pos] + str(min(claimed, 9)).encode("ascii") + line[pos + 1 :]
 
@@ -435,18 +375,10 @@ class SlcanPtyAdapter:
         return bytes(replies)
 
     def _plain_frame(self, line: bytes) -> Frame | None:
-        """`t III 8 DD…` with hex digits and an 11-bit id on an open channel, or None (the general path
-        decides: `decode_frame` accepts exactly these lines as such frames)."""
-        if len(line) != 21 or line[0] != 0x74 or line[4] != 0x38 or self._state is not ChannelState.OPEN:
+        """`t III 8 DD…` on an open channel in one step, or None (then `_transmit` parses it in full)."""
+        if self._state is not ChannelState.OPEN:
             return None
-        try:
-            ident = binascii.unhexlify(b"0" + line[1:4])
-            data = binascii.unhexlify(line[5:])
-        except (binascii.Error, ValueError):
-            return None
-        if ident[0] > 7:
-            return None
-        return (ident[0] << 8 | ident[1], data, 0)
+        return parse_plain_eight(line)
 
     def _send_pending(self, pending: list[Frame], replies: bytearray) -> None:
         """Put the frames collected by `_feed` on the bus and acknowledge each (BEL where the bus refuses)."""
@@ -490,7 +422,7 @@ class SlcanPtyAdapter:
         if len(line) > MAX_LINE:
             return self._bad("overlong line", line)
         cmd, arg = line[:1], line[1:]
-        if cmd in _FRAME_KINDS:
+        if line[0] in SHAPES:
             return self._transmit(line)
         closed = self._state is ChannelState.CLOSED
         match cmd:
@@ -502,7 +434,7 @@ class SlcanPtyAdapter:
                 self._bitrate, self._btr = BITRATES[arg], None
                 return OK
             case b"s":
-                if len(arg) != 4 or not _is_hex(arg):
+                if len(arg) != 4 or not _HEX.issuperset(arg):
                     return self._bad("bad BTR value", line)
                 if not closed:
                     return self._reject(line)
@@ -596,10 +528,9 @@ class SlcanPtyAdapter:
             fields: list[str] = []
             for item in frames:
                 if type(item) is tuple and not item[2] and len(item[1]) <= 8 and 0 <= item[0] <= 0x7FF:
-                    arb_id, data, _ = item  # a standard data frame: encode_frame's line, without a Message
-                    line = b"t%03X%d%s" % (arb_id, len(data), binascii.hexlify(data).upper())
-                    if self._timestamps:
-                        line += b"0000"  # in-process frames carry no time, as their Messages say 0
+                    # a standard data frame, without a Message; in-process frames carry no time (a
+                    # Message of theirs would say 0)
+                    line = format_frame(item[0], item[1], 0, 0 if self._timestamps else None)
                 else:
                     msg = item if isinstance(item, can.Message) else _message(item)  # type: ignore[arg-type]
                     stamp = int(msg.timestamp * 1000) if self._timestamps else None

@@ -1,8 +1,8 @@
-"""A CAN frame as the loop carries it: `(arbitration_id, data, flags)`, not a `can.Message`.
+"""Frames as the loop's buses carry them (`spinal.firmware_host.protocols.kernel.Frame`), in batches,
+and their python-can Messages for a python-can user or a log.
 
-Building a python-can Message costs more than decoding the frame it holds, and a finger tick moves
-thirteen of them on each side of the wire; buses that can (the in-process bus, our SLCAN reader)
-move these plain tuples instead, and a Message is made only for a python-can user or a log.
+A finger tick moves thirteen frames on each side of the wire; buses that can (the in-process bus, our
+SLCAN reader) move plain tuples and batches instead of Messages.
 """
 
 from __future__ import annotations
@@ -11,11 +11,9 @@ from typing import NamedTuple
 
 import can
 
-EXTENDED = 1
-REMOTE = 2
-ERROR = 4
+from spinal.firmware_host.protocols.kernel import ERROR, EXTENDED, REMOTE, Frame
 
-Frame = tuple[int, bytes, int]
+__all__ = ["ERROR", "EXTENDED", "REMOTE", "Batch", "Frame", "flags_of"]
 
 
 class Batch(NamedTuple):

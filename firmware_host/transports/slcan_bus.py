@@ -23,64 +23,18 @@ import select
 import serial
 from can.interfaces.slcan import slcanBus
 
-from spinal.firmware_host.transports.frames import EXTENDED, REMOTE, Batch, Frame
+from spinal.firmware_host.protocols.slcan import format_frame, parse_line, parse_plain_eight
+from spinal.firmware_host.transports.frames import Batch, Frame
 
 _TERMINATORS = re.compile(rb"[\r\a]")
-_SHAPES = {  # letter: (id digits, flags)
-    0x74: (3, 0),  # t
-    0x54: (8, EXTENDED),  # T
-    0x72: (3, REMOTE),  # r
-    0x52: (8, EXTENDED | REMOTE),  # R
-}
-_ACKS = frozenset((b"", b"z", b"Z"))
-_HEX_DIGITS = frozenset(b"0123456789abcdefABCDEF")
-_T, _EIGHT = 0x74, 0x38  # "t", "8": a standard data frame of 8 bytes, the loop's usual line
 READ_CHUNK = 8192  # bytes one drain reads at most, the rest next tick: ~9 ticks' worth of a saturated bus;
 # a 64 KiB read costs ~3 µs more on a pty than this for the ~200 bytes a tick brings
 TX_BACKLOG_BYTES = 1024  # unwritten bytes kept for the next tick; beyond, the oldest lines are dropped
 
 
-def parse_line(line: bytes) -> Frame | None:
-    """One Lawicel frame line without its terminator; None for an adapter reply; ValueError if bad."""
-    if line in _ACKS:
-        return None
-    shape = _SHAPES.get(line[0])
-    if shape is None:
-        raise ValueError(f"not a frame line: {line[:12]!r}")
-    digits, flags = shape
-    end = 1 + digits
-    id_digits = line[1:end]
-    if len(id_digits) != digits or not _HEX_DIGITS.issuperset(id_digits):
-        raise ValueError(f"bad id in {line[:12]!r}")
-    arb_id = int(id_digits, 16)
-    if arb_id > (0x1FFFFFFF if flags & EXTENDED else 0x7FF):
-        raise ValueError(f"id out of range in {line[:12]!r}")
-    if len(line) <= end:
-        raise ValueError(f"no length digit in {line[:12]!r}")
-    dlc = line[end] - 0x30
-    if not 0 <= dlc <= 8:
-        raise ValueError(f"length digit out of range in {line[:12]!r}")
-    if flags & REMOTE:
-        if len(line) != end + 1:
-            raise ValueError(f"remote frame with data: {line[:12]!r}")
-        return arb_id, bytes(dlc), flags
-    hex_data = line[end + 1 :]
-    if len(hex_data) != 2 * dlc:
-        raise ValueError(f"length digit {dlc} disagrees with {len(hex_data) // 2} data bytes")
-    try:
-        return arb_id, binascii.unhexlify(hex_data), flags
-    except (binascii.Error, ValueError):
-        raise ValueError(f"bad hex data in {line[:12]!r}") from None
-
-
 def format_line(arb_id: int, data: bytes, flags: int) -> bytes:
     """The Lawicel line for a frame, with its CR."""
-    if flags & REMOTE:
-        head = b"R%08X%d\r" if flags & EXTENDED else b"r%03X%d\r"
-        return head % (arb_id, len(data))
-    if flags & EXTENDED:
-        return b"T%08X%d%s\r" % (arb_id, len(data), binascii.hexlify(data).upper())
-    return b"t%03X%d%s\r" % (arb_id, len(data), binascii.hexlify(data).upper())
+    return format_frame(arb_id, data, flags) + b"\r"
 
 
 class BufferedSlcanBus(slcanBus):
@@ -159,17 +113,9 @@ class BufferedSlcanBus(slcanBus):
         for line in lines:
             if line == b"z":  # the adapter's acknowledgement of each frame we sent
                 continue
-            if len(line) == 21 and line[0] == _T and line[4] == _EIGHT:  # t III 8 DD…: parse_line's
-                try:  # answer for these lines, without its call and its checks for other shapes
-                    ident = binascii.unhexlify(b"0" + line[1:4])
-                    data = binascii.unhexlify(line[5:])
-                except (binascii.Error, ValueError):
-                    self.bad_lines += 1
-                    continue
-                if ident[0] > 7:  # above 0x7FF
-                    self.bad_lines += 1
-                    continue
-                append((ident[0] << 8 | ident[1], data, 0))
+            frame = parse_plain_eight(line)  # the usual line in one step; None: parse it in full
+            if frame is not None:
+                append(frame)
                 n += 1
                 continue
             try:
