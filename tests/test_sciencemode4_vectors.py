@@ -82,9 +82,37 @@ LL_CONFIG_ACK_2 = bytes.fromhex("f0 8155 815a 81ff 8195 0803 00 01 00 0f")
 # Get_Stim_Status (62), packet number 0: the 12-byte packet science_mode_4's scan misses.
 GET_STIM_STATUS_0 = bytes.fromhex("f0 8155 8159 8182 81c8 003e 0f")
 
+# The loop's hot path, where a point word carries the stuffing byte 81 itself:
+# Ll_Channel_Config, packet 5, red channel, yellow connector, 10 mA for 2064 µs (0x810), gap 100 µs:
+#   word 5 << 10 | 2 = 0x1402; config byte 0x82;
+#   points 2064 << 20 | 320 << 10 = 81 05 00 00 and 2064 << 20 | 280 << 10 = 81 04 60 00: each 81 goes
+#   out as 81 D4; 17 stuffed body bytes, length 27 = 0x001B.
+LL_CONFIG_81_IN_TIME = bytes.fromhex("f0 8155 814e 81e3 8171 1402 82 81d4050000 0644b000 81d4046000 0f")
+# Packet 9, channel 2 (black), green connector, 100 mA for 200 µs: the falling phase's code
+# 300 − 200 = 100 puts 81 in the middle of its word, 200 << 20 | 100 << 10 = 0C 81 90 00;
+#   config byte 0x82 | 2 << 5 | 1 << 4 = 0xD2; rising 200 << 20 | 500 << 10 = 0C 87 D0 00; length 26.
+LL_CONFIG_81_IN_CODE = bytes.fromhex("f0 8155 814f 8176 81b8 2402 d2 0c87d000 0644b000 0c81d49000 0f")
+# Packet 1, blue channel, the wire's largest current, 150 mA (code 600) for 300 µs; length 25.
+LL_CONFIG_150_MA = bytes.fromhex("f0 8155 814c 8150 814b 0402 a2 12c96000 0644b000 12c00000 0f")
+HOT_PATH_VECTORS = [
+    ((5, 0, 10.0, 2064, 0), LL_CONFIG_81_IN_TIME),
+    ((9, 2, 100.0, 200, 1), LL_CONFIG_81_IN_CODE),
+    ((1, 1, 150.0, 300, 0), LL_CONFIG_150_MA),
+]
+
 
 @pytest.mark.parametrize(
-    "packet", [GET_DEVICE_ID_1, LL_INIT_60, LL_CONFIG_2, LL_CONFIG_ACK_2, GET_STIM_STATUS_0]
+    "packet",
+    [
+        GET_DEVICE_ID_1,
+        LL_INIT_60,
+        LL_CONFIG_2,
+        LL_CONFIG_ACK_2,
+        GET_STIM_STATUS_0,
+        LL_CONFIG_81_IN_TIME,
+        LL_CONFIG_81_IN_CODE,
+        LL_CONFIG_150_MA,
+    ],
 )
 def test_vectors_are_consistent_with_the_spec(packet: bytes) -> None:
     """The literals above carry the right length and the CRC of their stuffed body."""
@@ -132,6 +160,32 @@ def test_channel_config_points_decode_to_the_documented_values() -> None:
 
 def test_hot_path_encoder_gives_the_same_bytes() -> None:
     assert sm.encode_biphasic_config(2, sm.Channel.BLUE, 20.0, 200) == LL_CONFIG_2
+
+
+@pytest.mark.parametrize(("args", "packet"), HOT_PATH_VECTORS)
+def test_hot_path_stuffs_the_stuffing_byte_and_carries_150_ma(
+    args: tuple[int, int, float, int, int], packet: bytes
+) -> None:
+    """A random pulse meets an 81 in its points only now and then: these are the cases, spelled out."""
+    number, channel, current, width, connector = args
+    assert sm.encode_biphasic_config(number, channel, current, width, connector) == packet
+    msg = sm.LlChannelConfig(channel, connector, True, sm.biphasic_points(current, width))
+    assert sm.encode(msg, number) == packet
+    (got,) = sm.Framer().feed(packet)
+    assert sm.decode(got) == msg
+
+
+@pytest.mark.parametrize(
+    "current", [150.5, 151.0, 200.0, 511.5, 1000.0, -0.5, 10.25, float("nan"), float("inf")]
+)
+def test_currents_the_wire_cannot_carry_are_refused(current: float) -> None:
+    """The 10-bit code 2·I + 300 is defined for ±150 mA in 0.5 mA steps; the hot path and the general
+    encoder refuse the rest rather than send another current."""
+    with pytest.raises(ValueError):
+        sm.encode_biphasic_config(0, 0, current, 300)
+    if current != -0.5:  # a falling phase's −0.5 mA is a current the wire carries
+        with pytest.raises(ValueError):
+            sm.current_code(current)
 
 
 def test_channel_config_header_bits() -> None:

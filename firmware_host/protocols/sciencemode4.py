@@ -523,10 +523,9 @@ _MEASUREMENT_SAMPLES = 128
 def current_code(current_ma: float) -> int:
     """The 10-bit wire code 2·I + 300; refuses currents off the 0.5 mA grid or beyond ±150 mA."""
     doubled = current_ma * 2.0
-    code = int(doubled)
-    if code != doubled or not -300 <= code <= 300:
+    if not -300.0 <= doubled <= 300.0 or int(doubled) != doubled:  # NaN and ±inf fail the first test
         raise ValueError(f"current {current_ma} mA is not a 0.5 mA step within ±{MAX_WIRE_CURRENT_MA} mA")
-    return code + 300
+    return int(doubled) + 300
 
 
 def quantize_current(current_ma: float) -> float:
@@ -694,10 +693,9 @@ def encode_biphasic_config(
     per channel per 25 Hz tick.
     """
     doubled = current_ma * 2.0
-    code = int(doubled)
     if (
-        code != doubled
-        or not 0 <= code <= 300
+        not 0.0 <= doubled <= 300.0  # NaN and ±inf fail it too
+        or int(doubled) != doubled
         or not 0 <= width_us <= MAX_POINT_DURATION_US
         or not 0 <= gap_us <= MAX_POINT_DURATION_US
         or not 0 <= channel <= 3
@@ -708,6 +706,7 @@ def encode_biphasic_config(
             f"biphasic pulse ({current_ma} mA, {width_us} µs, gap {gap_us} µs) on channel {channel}, "
             f"connector {connector}, packet {packet_number} is outside what the wire carries"
         )
+    code = int(doubled)
     width = width_us << 20
     raw = _BIPHASIC.pack(
         packet_number << 10 | _CONFIG_CMD,
