@@ -77,7 +77,9 @@ class Pulse:
 class Wire:
     """What reached both devices: the bytes the stimulator read (tapped at its end of the serial link)
     and every frame on the exoskeleton's bus (a passive node), each stamped with the tick it was
-    written at. Decoded with our codec, whose bytes are checked against the owners' peers elsewhere."""
+    written at; and what the devices said, stamped with the emulator's time when they said it (the
+    stimulator's replies, the board's frames), for timing a fault from the last good message. Decoded
+    with our codec, whose bytes are checked against the owners' peers elsewhere."""
 
     def __init__(self, config: DaemonConfig, rig: str = "fes") -> None:
         spec = config.rig(rig)
@@ -89,6 +91,9 @@ class Wire:
         self.serial: list[tuple[int, bytes]] = []
         self.frames: list[tuple[int, Any]] = []
         self.packets: list[tuple[int, sm.Packet]] = []
+        self.reply_bytes: list[tuple[int, bytes]] = []
+        self.replies: list[tuple[int, sm.Packet]] = []
+        self.board_sent: list[tuple[int, int, bytes]] = []  # (emulator time, COB-ID, data)
         self._last_ns = 0
 
     def attach(self, h: Lockstep) -> None:
@@ -103,6 +108,21 @@ class Wire:
             return data
 
         endpoint.read = tapped
+        stim = emu.stimulator
+        reply = stim._write
+
+        def said(data: bytes) -> None:
+            self.reply_bytes.append((emu.sim_ns, bytes(data)))
+            reply(data)
+
+        stim._write = said
+        bus_send = emu.bus.send
+
+        def board_said(msg: Any, timeout: float | None = None) -> None:
+            self.board_sent.append((emu.sim_ns, msg.arbitration_id, bytes(msg.data)))
+            bus_send(msg, timeout)
+
+        emu.bus.send = board_said
 
         def collect(t_ns: int) -> None:
             self._last_ns = t_ns
@@ -120,6 +140,10 @@ class Wire:
             for packet in framer.feed(data):
                 self.packets.append((t, packet))
         assert framer.counters.errors == 0, framer.counters
+        framer = sm.Framer()  # the device's side: a garbled reply fails its CRC here too, and is dropped
+        for t, data in self.reply_bytes:
+            for packet in framer.feed(data):
+                self.replies.append((t, packet))
 
     # -- the stimulator -------------------------------------------------------------------------
 
@@ -137,6 +161,18 @@ class Wire:
 
     def stops(self) -> list[int]:
         return [t for t, _ in self.of(sm.Cmd.LL_STOP)]
+
+    def unanswered(self) -> list[tuple[int, sm.Packet]]:
+        """The daemon's requests that got no (good) reply with their packet number after them."""
+        out = []
+        for t, p in self.packets:
+            if not any(t <= rt < t + 1_000_000_000 and r.number == p.number for rt, r in self.replies):
+                out.append((t, p))
+        return out
+
+    def last_reply_ns(self) -> int:
+        """When the stimulator last said something a host could read."""
+        return max(t for t, _ in self.replies)
 
     # -- the exoskeleton ------------------------------------------------------------------------
 
@@ -168,6 +204,11 @@ class Wire:
             if not isinstance(values, co.DecodeError):
                 out.append((t, tuple(bool(v) for v in values[2:])))
         return out
+
+    def board_last(self, function: int) -> int:
+        """When the board last sent on one of its COB-IDs, on the emulator's clock."""
+        cob = co.cob_id(function, self.node)
+        return max(t for t, c, _ in self.board_sent if c == cob)
 
     def emcys(self) -> list[co.Emcy]:
         return [

@@ -127,15 +127,16 @@ def test_canopen_master_drives_the_emulated_board(network: canopen.Network, boar
     node.rpdo.read()
     tpdo, rpdo = node.tpdo[1], node.rpdo[1]
     assert (tpdo.cob_id, tpdo.enabled, tpdo.rtr_allowed) == (0x180 + NODE, True, False)
-    assert (tpdo.trans_type, tpdo.event_timer) == (ex.TRANSMISSION_TYPE, ex.TPDO1_EVENT_TIMER_MS)
+    assert tpdo.trans_type == ex.TPDO1_TRANSMISSION_TYPE  # synchronous: canopen reads no event timer
     assert [(v.index, v.subindex, v.length) for v in tpdo.map] == [
         (e.index, e.subindex, e.bits) for e in ex.TPDO1_ENTRIES
     ]
     assert (rpdo.cob_id, len(rpdo.map)) == (0x200 + NODE, 3)
 
-    # Host heartbeat, NMT start, TPDO1 at 25 Hz with the measured values.
+    # Host heartbeat, NMT start, canopen's SYNC producer at 25 Hz: TPDO1 answers each SYNC.
     beat = network.send_periodic(0x700 + HOST, [co.NmtState.OPERATIONAL], 0.04)
     node.nmt.state = "OPERATIONAL"
+    network.sync.start(0.04)
     assert wait_until(lambda: node.nmt.state == "OPERATIONAL" and states[-1] == 0x05)
     with board.lock:
         board.board.measure(97.34, -4.2)
@@ -155,6 +156,7 @@ def test_canopen_master_drives_the_emulated_board(network: canopen.Network, boar
     )
 
     # The host's heartbeat stops: the board engages every brake by itself and sends EMCY 0x8130.
+    network.sync.stop()
     beat.stop()
     emcy = node.emcy.wait(0x8130, timeout=TIMEOUT_S)
     assert emcy is not None and emcy.register == 0x11 and emcy.data[0] == HOST

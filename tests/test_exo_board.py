@@ -46,18 +46,24 @@ class Wire:
 
 
 class Bench:
-    """A board, its wire and a clock the test advances in 1 ms steps, ticking the board as it goes."""
+    """A board, its wire and a clock the test advances in 1 ms steps, ticking the board as it goes; the
+    board's sampler counts the samples it is asked for."""
 
     def __init__(self, config: ExoBoardConfig | None = None) -> None:
         self.wire = Wire()
-        self.board = EmulatedExoBoard(NODE, config or ExoBoardConfig(), self.wire)
+        self.samples: list[int] = []
+        self.board = EmulatedExoBoard(
+            NODE, config or ExoBoardConfig(), self.wire, lambda: self.samples.append(self.now)
+        )
         self.now = 0
 
-    def run_ms(self, ms: int, *, host_heartbeat_ms: int | None = None) -> None:
+    def run_ms(self, ms: int, *, host_heartbeat_ms: int | None = None, sync_ms: int | None = None) -> None:
         for _ in range(ms):
             self.now += MS
             if host_heartbeat_ms and (self.now // MS) % host_heartbeat_ms == 0:
                 self.send(*co.encode_heartbeat(HOST, co.NmtState.OPERATIONAL))
+            if sync_ms and (self.now // MS) % sync_ms == 0:
+                self.send(*co.encode_sync())
             self.board.tick(self.now)
 
     def send(self, arb_id: int, data: bytes, is_remote: bool = False) -> None:
@@ -184,17 +190,56 @@ def test_producer_heartbeat_time_follows_0x1017() -> None:
     assert bench.wire.heartbeats() == [], "0 ms disables the heartbeat"
 
 
-def test_tpdo1_at_25_hz_with_the_measured_values() -> None:
+def test_tpdo1_answers_every_sync_with_a_fresh_sample() -> None:
+    """Transmission type 1 (the EDS default): no SYNC, no TPDO; each SYNC samples, then sends one."""
     bench = Bench()
     bench.booted_operational()
     bench.board.measure(92.04, -35.26)
     bench.run_ms(1000)
+    assert bench.wire.tpdos() == [] and bench.samples == [], "no event timer in synchronous mode"
+    bench.run_ms(1000, sync_ms=40)
     tpdos = bench.wire.tpdos()
-    assert len(tpdos) == 26  # at once on entering operational, then every 40 ms for 1 s
+    assert len(tpdos) == 25 and len(bench.samples) == 25
+    assert bench.samples == list(range(1040 * MS, 2001 * MS, 40 * MS)), "sampled at each SYNC, then sent"
     assert ex.TPDO1.unpack(tpdos[-1]) == (920, -353, True, True, True)
     bench.brakes(False, True, True)
-    bench.run_ms(40)
+    bench.send(*co.encode_sync(7))  # a SYNC with a counter is a SYNC
     assert ex.TPDO1.unpack(bench.wire.tpdos()[-1])[2:] == (False, True, True)
+    assert len(bench.wire.tpdos()) == 26
+    bench.send(co.SYNC_COB_ID, b"\x00\x00")  # not a SYNC: counted, not answered
+    assert len(bench.wire.tpdos()) == 26 and bench.board.counters.errors[co.DecodeFault.WRONG_LENGTH] == 1
+    bench.nmt(co.NmtCommand.ENTER_PRE_OPERATIONAL)
+    bench.run_ms(200, sync_ms=40)
+    assert len(bench.wire.tpdos()) == 26, "no PDO outside operational"
+
+
+def test_tpdo1_every_nth_sync_or_on_its_event_timer() -> None:
+    bench = Bench()
+    bench.run_ms(25)
+    assert isinstance(bench.sdo_write(ex.TPDO1_COMM, 2, b"\x03"), co.SdoDownloadResponse)
+    bench.nmt(co.NmtCommand.START)
+    bench.run_ms(1200, sync_ms=40)
+    assert len(bench.wire.tpdos()) == 10, "30 SYNCs: every third"
+    assert isinstance(bench.sdo_write(ex.TPDO1_COMM, 2, b"\xfe"), co.SdoDownloadResponse)
+    assert isinstance(bench.sdo_write(ex.TPDO1_COMM, 5, (40).to_bytes(2, "little")), co.SdoDownloadResponse)
+    bench.nmt(co.NmtCommand.ENTER_PRE_OPERATIONAL)
+    bench.nmt(co.NmtCommand.START)
+    bench.wire.clear()
+    bench.run_ms(1000, sync_ms=40)
+    assert len(bench.wire.tpdos()) == 26, "event-driven: at once on entering operational, then every 40 ms"
+
+
+def test_sync_follows_0x1005() -> None:
+    bench = Bench()
+    bench.run_ms(25)
+    assert bench.read_data(ex.COB_ID_SYNC) == (ex.SYNC_COB_ID_VALUE).to_bytes(4, "little")
+    moved = bench.sdo_write(ex.COB_ID_SYNC, 0, (0x81).to_bytes(4, "little"))
+    assert isinstance(moved, co.SdoDownloadResponse)
+    bench.nmt(co.NmtCommand.START)
+    bench.run_ms(200, sync_ms=40)
+    assert bench.wire.tpdos() == []
+    bench.send(0x81, b"")
+    assert len(bench.wire.tpdos()) == 1
 
 
 def test_measure_quantises_saturates_and_ignores_non_finite() -> None:
@@ -312,7 +357,12 @@ def test_sdo_server_answers_and_aborts() -> None:
         (0x1017, 0, b"\x01\x00\x00"): co.SdoAbortCode.LENGTH_TOO_HIGH,
         (0x1016, 1, b"\x01\x00"): co.SdoAbortCode.LENGTH_TOO_LOW,
         (0x2020, 1, b"\x02"): co.SdoAbortCode.INVALID_VALUE,
-        (0x1800, 2, b"\x01"): co.SdoAbortCode.INVALID_VALUE,  # synchronous: not supported
+        (0x1800, 2, b"\x00"): co.SdoAbortCode.INVALID_VALUE,  # acyclic synchronous: not supported
+        (0x1800, 2, b"\xf1"): co.SdoAbortCode.INVALID_VALUE,  # reserved
+        (0x1800, 2, b"\xfc"): co.SdoAbortCode.INVALID_VALUE,  # RTR-only: RTR is not allowed
+        (0x1800, 2, b"\xf0"): None,  # every 240th SYNC
+        (0x1400, 2, b"\x01"): co.SdoAbortCode.INVALID_VALUE,  # RPDO1 applies on reception only
+        (0x1005, 0, (0x40000080).to_bytes(4, "little")): co.SdoAbortCode.INVALID_VALUE,  # generate: no
         (0x1800, 1, (0x191).to_bytes(4, "little")): co.SdoAbortCode.INVALID_VALUE,  # valid and RTR allowed
         (0x1400, 1, (0x211).to_bytes(4, "little")): co.SdoAbortCode.INVALID_VALUE,  # moved while valid
         (0x1400, 1, (ex.PDO_NOT_VALID | 0x210).to_bytes(4, "little")): None,  # disabling is fine
@@ -336,11 +386,11 @@ def test_sdo_write_without_size_and_pdo_cob_id_rewrite() -> None:
     invalid = ex.PDO_NOT_VALID | ex.PDO_RTR_NOT_ALLOWED | 0x190
     assert isinstance(bench.sdo_write(0x1800, 1, invalid.to_bytes(4, "little")), co.SdoDownloadResponse)
     bench.nmt(co.NmtCommand.START)
-    bench.run_ms(200)
+    bench.run_ms(200, sync_ms=40)
     assert bench.wire.tpdos() == [], "an invalid TPDO is not sent"
     moved = ex.PDO_RTR_NOT_ALLOWED | 0x1A0
     assert isinstance(bench.sdo_write(0x1800, 1, moved.to_bytes(4, "little")), co.SdoDownloadResponse)
-    bench.run_ms(40)
+    bench.run_ms(40, sync_ms=40)
     assert [a for a, _ in bench.wire.frames if a == 0x1A0], "sent on its new COB-ID"
 
 
@@ -412,7 +462,7 @@ def test_fault_stuck_goniometer() -> None:
     bench.board.measure(100.0, 20.0)
     bench.board.apply_fault({"fault": "stuck"})
     bench.board.measure(110.0, 20.0)
-    bench.run_ms(40)
+    bench.run_ms(40, sync_ms=40)
     assert ex.TPDO1.unpack(bench.wire.tpdos()[-1])[:2] == (1000, 0)
 
 
@@ -434,7 +484,7 @@ def test_fault_corrupt_tpdo(mode: str, reason: co.DecodeFault | None) -> None:
     bench.booted_operational()
     bench.board.measure(90.0, 0.0)
     bench.board.apply_fault({"fault": "corrupt", "mode": mode})
-    bench.run_ms(40)
+    bench.run_ms(40, sync_ms=40)
     decoded = ex.TPDO1.unpack(bench.wire.tpdos()[-1])
     if reason is not None:
         assert decoded.reason == reason  # type: ignore[union-attr]

@@ -51,11 +51,13 @@ def test_heartbeat_objects(od: canopen.ObjectDictionary) -> None:
 def test_pdo_communication_parameters(od: canopen.ObjectDictionary) -> None:
     tpdo = od[ex.TPDO1_COMM]
     assert tpdo[ex.PDO_COB_ID_SUB].default == ex.PDO_RTR_NOT_ALLOWED | co.cob_id(co.Function.TPDO1, NODE)
-    assert tpdo[ex.PDO_TRANSMISSION_TYPE_SUB].default == ex.TRANSMISSION_TYPE
-    assert tpdo[ex.PDO_EVENT_TIMER_SUB].default == ex.TPDO1_EVENT_TIMER_MS == 40  # 25 Hz
+    assert tpdo[ex.PDO_TRANSMISSION_TYPE_SUB].default == ex.TPDO1_TRANSMISSION_TYPE == 1  # every SYNC
+    assert tpdo[ex.PDO_EVENT_TIMER_SUB].default == ex.TPDO1_EVENT_TIMER_MS == 0  # unused when synchronous
     rpdo = od[ex.RPDO1_COMM]
     assert rpdo[ex.PDO_COB_ID_SUB].default == co.cob_id(co.Function.RPDO1, NODE)
-    assert rpdo[ex.PDO_TRANSMISSION_TYPE_SUB].default == ex.TRANSMISSION_TYPE
+    assert rpdo[ex.PDO_TRANSMISSION_TYPE_SUB].default == ex.RPDO1_TRANSMISSION_TYPE == 0xFE  # on reception
+    sync = od[ex.COB_ID_SYNC]
+    assert sync.default == ex.SYNC_COB_ID_VALUE == co.SYNC_COB_ID and sync.data_type == co.DataType.UNSIGNED32
 
 
 @pytest.mark.parametrize(

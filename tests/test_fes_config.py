@@ -67,7 +67,7 @@ def test_the_shipped_config_parses() -> None:
         ("stimulator", {"triceps_channel": 0}, "biceps_channel and triceps_channel must differ"),
         ("stimulator", {"biceps_channel": 4}, "biceps_channel = 4"),
         ("stimulator", {"bus": "exoskeleton"}, "not a serial [[bus]]"),
-        ("stimulator", {"ack_timeout_s": 0.5}, "must not exceed the goniometer's age limit"),
+        ("stimulator", {"ack_timeout_s": 0.5}, "must not exceed the time the goniometer's reading may take"),
         ("exoskeleton", {"bus": "stimulator"}, "not a can [[bus]]"),
         ("exoskeleton", {"node_id": 1}, "node_id and host_node_id must differ"),
         ("exoskeleton", {"host_heartbeat_ms": 50}, "whole number of rig periods"),

@@ -170,6 +170,12 @@ def test_reset_puts_the_bench_back_bit_for_bit(host: Host) -> None:
         ({"board": "exoskeleton", "fault": "melt"}, "unknown exoskeleton fault"),
         ({"board": "exoskeleton", "fault": "melt", "after_armed_s": 1.0}, "unknown exoskeleton fault"),
         ({"board": "stimulator", "fault": "no_ack", "after_armed_s": -1}, "after_armed_s"),
+        ({"board": "stimulator", "fault": "refuse", "result": "successful"}, "other than success"),
+        (
+            {"board": "stimulator", "fault": "refuse", "result": 99, "after_armed_s": 1.0},
+            "refuse result = 99",
+        ),
+        ({"board": "stimulator", "fault": "duplicate", "n": True}, "n = True"),
     ],
 )
 def test_bad_fault_requests_are_refused(host: Host, request_: dict[str, Any], message: str) -> None:
@@ -190,6 +196,34 @@ def test_stimulator_faults_by_request(host: Host) -> None:
     host.send(sm.GetDeviceId())
     host.run_ms(5)
     assert host.replies() == [] and host.framer.counters.bad_crc == 1
+    host.emu.fault({"board": "stimulator", "fault": "duplicate", "n": 1})
+    host.send(sm.GetDeviceId())
+    host.send(sm.GetDeviceId())
+    host.run_ms(5)
+    assert [type(r) for r in host.replies()] == [sm.GetDeviceIdAck] * 3, "the first one twice"
+
+
+def test_a_refused_pulse_reaches_no_muscle_and_a_reboot_leaves_the_low_level(host: Host) -> None:
+    host.send(sm.LlInit())
+    host.run_ms(5)
+    host.replies()
+    assert host.emu.fault(
+        {"board": "stimulator", "fault": "refuse", "n": 2, "result": "pulse_low_current_error"}
+    )
+    for _ in range(3):
+        host.send(sm.LlChannelConfig(0, 0, True, sm.biphasic_points(8.0, 300)))
+    host.run_ms(5)
+    results = [r.result for r in host.replies() if isinstance(r, sm.LlChannelConfigAck)]
+    assert results == [sm.Result.PULSE_LOW_CURRENT_ERROR] * 2 + [sm.Result.SUCCESSFUL]
+    assert host.emu.pulses["biceps"] == 1
+    host.emu.fault({"board": "stimulator", "fault": "reboot"})
+    host.send(sm.GetStimStatus())
+    host.send(sm.LlChannelConfig(0, 0, True, sm.biphasic_points(8.0, 300)))
+    host.run_ms(5)
+    status, config = host.replies()
+    assert isinstance(status, sm.GetStimStatusAck) and status.stim_status == sm.StimStatus.UNINITIALIZED
+    assert isinstance(config, sm.LlChannelConfigAck) and config.result == sm.Result.NOT_INITIALIZED_ERROR
+    assert host.emu.pulses["biceps"] == 1
 
 
 def _serve(*args: str) -> subprocess.Popen[str]:

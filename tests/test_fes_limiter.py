@@ -62,10 +62,14 @@ class Bench:
         return self.tick * P
 
     def fresh(self) -> None:
+        """A new reading (what the exoskeleton driver does with a TPDO) on this tick."""
         s = self.state
         s.observed[0] = self.angle
         s.observed[1] = self.velocity
-        s.angle_stamp_ns = self.now
+        s.observed[3:6] = self.signals.supervised  # the brakes as last commanded
+        s.angle_counts = round(self.angle * 10)
+        s.tpdos += 1
+        s.angle_stamp_ns = s.reading_tick_ns = self.now
         s.exo_heartbeat_ns = self.now
 
     def step(self, requested: np.ndarray, fresh: bool = True) -> np.ndarray:
@@ -73,8 +77,10 @@ class Bench:
             self.fresh()
         self.signals.requested[:] = requested
         apply_limits(self.sup, self.limiter, self.signals, self.tick, self.now)
+        command = self.signals.command
+        self.state.charge_last_tick[:] = [command[0] * command[1], command[2] * command[3]]  # what was sent
         self.tick += 1
-        return self.signals.command.copy()
+        return command.copy()
 
     @property
     def safe(self) -> bool:
@@ -177,25 +183,78 @@ def test_the_elbow_outside_its_range_goes_safe(angle: float) -> None:
     b.assert_safe_now(b.step(pulse(triceps=(5.0, 200.0))), "outside [50, 180]°")
 
 
-def test_a_goniometer_older_than_two_periods_goes_safe() -> None:
+def test_a_tick_without_a_new_reading_goes_safe() -> None:
+    """The default: every tick brings the TPDO that answers the last tick's SYNC."""
     b = Bench()
+    b.step(pulse(triceps=(5.0, 200.0)))
+    out = b.step(pulse(triceps=(5.0, 200.0)), fresh=False)
+    b.assert_safe_now(out, "goniometer stale: no reading for 1 tick(s) (40.0 ms)")
+
+
+def test_a_goniometer_older_than_its_configured_age_goes_safe() -> None:
+    b = Bench(fes_spec(goniometer_max_age_periods=2.0))
     b.step(pulse(triceps=(5.0, 200.0)))
     b.step(pulse(triceps=(5.0, 200.0)), fresh=False)  # one period old
     b.step(pulse(triceps=(5.0, 200.0)), fresh=False)  # two: still inside the limit (+ ½ period)
     assert not b.safe
-    b.assert_safe_now(b.step(pulse(triceps=(5.0, 200.0)), fresh=False), "goniometer stale: 120.0 ms old")
+    b.assert_safe_now(b.step(pulse(triceps=(5.0, 200.0)), fresh=False), "no reading for 3 tick(s) (120.0 ms)")
 
 
 def test_a_goniometer_never_received_blocks_running() -> None:
     b = Bench()
-    b.state.angle_stamp_ns = NEVER
+    b.state.reading_tick_ns = NEVER
     b.assert_safe_now(b.step(NOTHING, fresh=False), "goniometer never received")
 
 
-def test_a_frozen_goniometer_while_pulsing_goes_safe() -> None:
+CAP = pulse(triceps=(9.0, 500.0))  # the subject's triceps cap at the width cap: 4500 nC
+HALF = pulse(triceps=(9.0, 250.0))  # half that charge: still a pulse that should move the elbow
+
+
+def test_a_goniometer_still_under_pulses_that_should_move_it_goes_safe() -> None:
+    """A reading shows the pulses of the tick before the last (it samples just after the tick's own):
+    the 10th pulse into an unchanged angle is seen two ticks after it was sent."""
     b = Bench()
-    b.state.pulsed_readings = 25
-    b.assert_safe_now(b.step(pulse(triceps=(5.0, 200.0))), "goniometer frozen: 25 identical readings")
+    for k in range(11):
+        b.step(CAP if k % 3 else HALF)  # pulses 1..10 sent; 1..9 shown by the readings so far
+        assert not b.safe, (k, b.sup.transitions)
+    b.assert_safe_now(b.step(CAP), "goniometer stuck: 10 pulses that should move the elbow left it at 92.0°")
+
+
+@pytest.mark.parametrize(
+    ("between", "what"),
+    [
+        (NOTHING, "no pulse"),
+        (pulse(triceps=(9.0, 249.0)), "a pulse below half the cap's charge"),
+        (pulse(biceps=(8.0, 500.0), triceps=(9.0, 500.0)), "biceps and triceps together"),
+    ],
+)
+def test_ticks_that_need_not_move_the_elbow_neither_count_nor_forgive(between: np.ndarray, what: str) -> None:
+    b = Bench(envelope={"co_stimulation": True})
+    for _ in range(9):
+        b.step(CAP)
+        for _ in range(3):
+            b.step(between)
+    assert not b.safe, what
+    b.step(CAP)
+    b.step(NOTHING)
+    b.assert_safe_now(b.step(NOTHING), "goniometer stuck: 10 pulses")
+
+
+def test_an_angle_that_moves_or_an_engaged_elbow_brake_starts_the_count_again() -> None:
+    b = Bench()
+    for _ in range(11):  # nine pulses shown, the angle still
+        b.step(CAP)
+    b.angle += 0.1  # one count
+    for _ in range(10):
+        b.step(CAP)
+    b.fresh()
+    b.state.brake_engaged[0] = 1.0  # the board says the elbow is locked: nothing should move it
+    b.step(CAP, fresh=False)
+    for _ in range(9):
+        b.step(CAP)
+    assert not b.safe, b.sup.transitions
+    b.step(CAP)
+    assert b.safe and "goniometer stuck: 10 pulses" in b.cause
 
 
 @pytest.mark.parametrize(

@@ -8,6 +8,7 @@ import itertools
 from dataclasses import replace
 from typing import Any
 
+import can
 import numpy as np
 import pytest
 from fes_lockstep_util import (
@@ -26,6 +27,7 @@ from lockstep_util import at
 
 from spinal.device_sim.episode import run_episode
 from spinal.device_sim.lockstep import Lockstep
+from spinal.device_sim.rigs.fes_elbow.rig import FRAME_LATENCY_NS
 from spinal.firmware_host.config import DaemonConfig
 from spinal.firmware_host.protocols import canopen_codec as co
 from spinal.firmware_host.protocols import sciencemode4 as sm
@@ -84,12 +86,16 @@ def test_default_policy_settles_with_the_brake_and_reports(cfg: DaemonConfig, tm
     # Start-up on the wire, in order: the general commands, then Ll_Init, then the first pulse.
     order = [p.command for _, p in wire.packets]
     first_config = order.index(sm.Cmd.LL_CHANNEL_CONFIG)
-    assert order[:first_config] == [
-        sm.Cmd.GET_DEVICE_ID,
-        sm.Cmd.GET_EXTENDED_VERSION,
-        sm.Cmd.GET_STIM_STATUS,
-        sm.Cmd.LL_INIT,
-    ]
+    start_up = [sm.Cmd.GET_DEVICE_ID, sm.Cmd.GET_EXTENDED_VERSION, sm.Cmd.GET_STIM_STATUS, sm.Cmd.LL_INIT]
+    assert order[:4] == start_up and set(order[4:first_config]) <= {sm.Cmd.GET_STIM_STATUS}
+    # From the low level's start to the Ll_Stop, every tick asks the stimulator something it must answer:
+    # its pulses, or Get_Stim_Status (so a silent stimulator shows on the next tick, pulses or not).
+    init_at, stop_at = wire.of(sm.Cmd.LL_INIT)[0][0], wire.stops()[0]
+    asked = {t for t, p in wire.packets if p.command in (sm.Cmd.LL_CHANNEL_CONFIG, sm.Cmd.GET_STIM_STATUS)}
+    assert set(range(init_at + PERIOD_NS, stop_at, PERIOD_NS)) <= asked
+    assert not {t for t, p in wire.packets if p.command == sm.Cmd.GET_STIM_STATUS} & {
+        p.t_ns for p in wire.pulses()
+    }
     assert r["frames"]["stimulator"]["device"]["device_id"] == "EMUP240001"
     assert r["frames"]["stimulator"]["pending_acks"] == 0 and r["frames"]["stimulator"]["stray_acks"] == 0
     assert r["frames"]["exoskeleton"]["device"]["product_code"] == ex.PRODUCT_CODE
@@ -231,33 +237,102 @@ def _fault(request: dict[str, Any]) -> Any:
 
 
 FAULTS = [
-    ("no acknowledgement", {"board": "stimulator", "fault": "no_ack"}, "no acknowledgement of triceps pulse"),
+    ("no acknowledgement", {"board": "stimulator", "fault": "no_ack"}, "no acknowledgement of"),
     ("garbled reply", {"board": "stimulator", "fault": "garble", "n": 1}, "no acknowledgement of"),
-    ("board silent", {"board": "exoskeleton", "fault": "silent"}, "goniometer stale: 120.0 ms old"),
+    ("stimulator silent", {"board": "stimulator", "fault": "silent"}, "no acknowledgement of"),
+    ("duplicate acknowledgement", {"board": "stimulator", "fault": "duplicate", "n": 1}, "a duplicate or"),
+    ("refused pulse", {"board": "stimulator", "fault": "refuse", "n": 1}, "refused triceps pulse"),
+    ("stimulator reboot", {"board": "stimulator", "fault": "reboot"}, "pulse (packet"),
+    ("board silent", {"board": "exoskeleton", "fault": "silent"}, "goniometer stale: no reading for 1 tick"),
     ("EMCY", {"board": "exoskeleton", "fault": "emcy", "code": 0x5000}, "EMCY 0x5000 (HARDWARE)"),
-    ("stuck goniometer", {"board": "exoskeleton", "fault": "stuck"}, "goniometer frozen: 25 identical"),
+    ("stuck goniometer", {"board": "exoskeleton", "fault": "stuck"}, "goniometer stuck: 10 pulses"),
 ]
+STIMULATOR_LOST = ("no acknowledgement", "garbled reply", "stimulator silent")
+TPDO1_COB = co.cob_id(co.Function.TPDO1, 16)
 
 
 @pytest.mark.parametrize(("name", "request_", "fragment"), FAULTS, ids=[f[0] for f in FAULTS])
-def test_a_device_fault_is_stopped_on_the_wire_within_one_period(
+def test_a_device_fault_is_stopped_on_the_wire_within_two_periods_of_the_last_good_message(
     cfg: DaemonConfig, name: str, request_: dict[str, Any], fragment: str
 ) -> None:
-    # The faults come from the emulator after the devices were up for 0.4 s, while the PID stimulates.
-    summary, wire, _ = run(cfg, 3.0, setup=at(0.0, _fault(request_)))
+    """The faults come from the emulator after the devices were up for 0.4 s, while the PID stimulates;
+    the wire shows stimulation off (Ll_Stop, no pulse after) and every brake on, timed from what the
+    devices last said (the emulator's own clock)."""
+    emulators: list[Any] = []
+    summary, wire, _ = run(
+        cfg, 3.0, setup=[lambda h: emulators.append(h.emulators["fes"]), at(0.0, _fault(request_))]
+    )
     causes = safe_causes(summary)
     assert len(causes) == 1 and fragment in causes[0], causes
     check_wire(wire, summary)
     t_safe = safe_time_ns(summary)
-    last_pulse = max(p.t_ns for p in wire.pulses())
-    if name in ("no acknowledgement", "garbled reply"):
-        assert t_safe - last_pulse == PERIOD_NS, "the missing acknowledgement is seen one period later"
+    if request_["board"] == "stimulator":
+        good = [t for t, r in wire.replies if t < t_safe]
+        assert t_safe - max(good) <= 2 * PERIOD_NS
+    if name in STIMULATOR_LOST:
+        first, packet = wire.unanswered()[0]
+        assert t_safe - first == PERIOD_NS, f"one period after the first unanswered request ({packet})"
+    elif name == "duplicate acknowledgement":
+        numbers = [(t, r.number) for t, r in wire.replies]
+        twice = next(t for (t, n), (_, m) in itertools.pairwise(numbers) if n == m)
+        assert t_safe - twice == PERIOD_NS, "seen on the tick that reads it"
+    elif name in ("refused pulse", "stimulator reboot"):
+        refused = next(t for t, r in wire.replies if r.command == sm.Cmd.LL_CHANNEL_CONFIG_ACK and r.data[0])
+        assert t_safe - refused == PERIOD_NS, "seen on the tick that reads it"
+        assert emulators[0].pulses["triceps"] == len(wire.pulses()) - 1, "the refused pulse reached nobody"
+        assert ("ELECTRODE_ERROR" if name == "refused pulse" else "NOT_INITIALIZED_ERROR") in causes[0]
     elif name == "board silent":
-        last_tpdo = max(t for t, _ in wire.board(co.Function.TPDO1))
-        assert t_safe - last_tpdo == 3 * PERIOD_NS, "older than two periods (+ ½ for jitter)"
+        last_tpdo = wire.board_last(co.Function.TPDO1)
+        assert t_safe - last_tpdo == 2 * PERIOD_NS - FRAME_LATENCY_NS, "the next tick's reading is missing"
     elif name == "EMCY":
-        emcy_at = next(t for t, _ in wire.board(co.Function.SYNC_EMCY))
-        assert t_safe == emcy_at, "seen in the receive phase of the tick it arrived"
+        assert 0 <= t_safe - wire.board_last(co.Function.SYNC_EMCY) <= PERIOD_NS, "read on the next tick"
+    elif name == "stuck goniometer":
+        # The freeze: the first of the board's last run of identical angles before SAFE. The pulses the
+        # readings since should show, with at least half the triceps cap's charge (9 mA × 500 µs / 2):
+        angles = [(t, d[:2]) for t, c, d in wire.board_sent if c == TPDO1_COB and t < t_safe]
+        i = len(angles) - 1
+        while angles[i - 1][1] == angles[-1][1]:
+            i -= 1
+        frozen = angles[i][0]
+        shown = [p for p in wire.pulses() if frozen - PERIOD_NS <= p.t_ns < t_safe - PERIOD_NS]
+        assert len([p for p in shown if p.current_ma * p.width_us >= 0.5 * 9.0 * 500.0]) == 10, shown
+
+
+@pytest.mark.parametrize(
+    ("fault", "fragment"),
+    [
+        ("silent", "no acknowledgement of stimulator status"),
+        ("reboot", "left its low level: status UNINITIALIZED"),
+    ],
+)
+def test_a_stimulator_lost_while_no_pulse_is_asked_is_seen_on_the_next_tick(
+    cfg: DaemonConfig, fault: str, fragment: str
+) -> None:
+    """With the low level up, a tick without pulses asks Get_Stim_Status: the device must answer it,
+    and in its low level, whatever the policy does."""
+    summary, wire, _ = run(
+        cfg, 2.0, fn=steady(), setup=at(0.0, _fault({"board": "stimulator", "fault": fault}))
+    )
+    causes = safe_causes(summary)
+    assert len(causes) == 1 and fragment in causes[0], causes
+    assert wire.pulses() == []
+    check_wire(wire, summary)
+    t_safe = safe_time_ns(summary)
+    status = [t for t, p in wire.packets if p.command == sm.Cmd.GET_STIM_STATUS and t < t_safe]
+    assert t_safe - status[-1] == PERIOD_NS, "the last tick's request, answered wrongly or not at all"
+    assert t_safe - max(t for t, _ in wire.replies if t < t_safe) <= 2 * PERIOD_NS
+
+
+def test_a_malformed_emcy_is_a_fault(cfg: DaemonConfig) -> None:
+    def short_emcy(h: Lockstep) -> None:
+        h.emulators["fes"].bus.send(
+            can.Message(arbitration_id=0x090, data=b"\x00\x50\x01", is_extended_id=False)
+        )
+
+    summary, wire, _ = run(cfg, 2.0, setup=at(1.0, short_emcy))
+    assert safe_causes(summary) == ["exoskeleton sent a malformed EMCY"]
+    check_wire(wire, summary)
+    assert 0 <= safe_time_ns(summary) - wire.board_last(co.Function.SYNC_EMCY) <= PERIOD_NS
 
 
 def test_the_board_brakes_by_itself_when_the_hosts_heartbeat_stops(cfg: DaemonConfig) -> None:

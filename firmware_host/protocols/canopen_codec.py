@@ -1,4 +1,4 @@
-"""CANopen (CiA 301) wire codec for what the loop needs: NMT, heartbeat, SDO, EMCY and PDOs; no I/O.
+"""CANopen (CiA 301) wire codec for what the loop needs: NMT, heartbeat, SYNC, SDO, EMCY and PDOs; no I/O.
 
 Frames are (11-bit COB-ID, payload) pairs; multi-byte fields are little-endian as CiA 301 defines them.
 The `canopen` package is a complete master, but it runs on its own threads; the loop cannot depend on
@@ -266,6 +266,35 @@ def decode_heartbeat(data: bytes) -> int | DecodeError:
     if len(raw) != 1:
         return DecodeError(DecodeFault.WRONG_LENGTH, raw)
     if raw[0] not in _NMT_STATES:  # bit 7 is reserved in the heartbeat (it toggles only in node guarding)
+        return DecodeError(DecodeFault.BAD_VALUE, raw)
+    return raw[0]
+
+
+# --- SYNC ------------------------------------------------------------------------------------------------
+
+SYNC_COB_ID = int(Function.SYNC_EMCY)  # CiA 301's default COB-ID SYNC (object 0x1005)
+MAX_SYNC_COUNTER = 240
+
+
+def encode_sync(counter: int = 0) -> tuple[int, bytes]:
+    """SYNC frame on 0x080: no data, or (counter 1..240, where 0x1019 enables it) the counter byte."""
+    if counter == 0:
+        return SYNC_COB_ID, b""
+    if not isinstance(counter, int) or not 1 <= counter <= MAX_SYNC_COUNTER:
+        raise ValueError(f"SYNC counter {counter!r} outside 1..{MAX_SYNC_COUNTER}")
+    return SYNC_COB_ID, bytes((counter,))
+
+
+def decode_sync(data: bytes) -> int | DecodeError:
+    """The SYNC's counter (0 when it carries none); never raises."""
+    raw = _raw(data)
+    if isinstance(raw, DecodeError):
+        return raw
+    if not raw:
+        return 0
+    if len(raw) != 1:
+        return DecodeError(DecodeFault.WRONG_LENGTH, raw)
+    if not 1 <= raw[0] <= MAX_SYNC_COUNTER:
         return DecodeError(DecodeFault.BAD_VALUE, raw)
     return raw[0]
 

@@ -1,10 +1,12 @@
 """The emulated exoskeleton board: a CiA 301 slave with the goniometer and the three brakes.
 
 It boots (boot-up message), runs the NMT state machine, produces its heartbeat (0x1017), watches the host's
-(0x1016), serves its object dictionary by SDO, sends TPDO1 (angle, velocity, brake states) every event
-timer period while operational, and applies RPDO1 brake commands only while operational. The brakes are
-the board's own safety: every brake engages on power-on and reset, on leaving operational, and when the
-host's heartbeat stops for longer than the consumer time (that also sends EMCY 0x8130 and applies 0x1029).
+(0x1016), serves its object dictionary by SDO, sends TPDO1 (angle, velocity, brake states) while
+operational, sampled on every SYNC (its EDS default, transmission type 1; every n-th SYNC for types up to
+240) or every event-timer period (types 254, 255), and applies RPDO1 brake commands only while
+operational. The brakes are the board's own safety: every brake engages on power-on and reset, on
+leaving operational, and when the host's heartbeat stops for longer than the consumer time (that also
+sends EMCY 0x8130 and applies 0x1029).
 Its object dictionary comes from the shipped EDS (parsed once), so the board cannot drift from the file a
 master reads; the constants module is checked against the same file.
 """
@@ -23,6 +25,7 @@ from spinal.firmware_host.protocols import canopen_codec as co
 from spinal.firmware_host.rigs.fes_elbow import exo_objects as ex
 
 Send = Callable[[int, bytes], None]
+Sample = Callable[[], None]
 
 # Plain ints for the per-frame comparisons.
 _INITIALISING = int(co.NmtState.INITIALISING)
@@ -36,6 +39,8 @@ _NMT_TARGET = {
 }
 _COB_ID_INVALID_BITS = 0x1FFFF800 | 1 << 29  # 29-bit ids are not supported
 _EVENT_DRIVEN = (0xFE, 0xFF)
+_MAX_CYCLIC_SYNC = 240  # types 1..240: a TPDO on every n-th SYNC
+_SYNC_COB_ID_BITS = co.MAX_STANDARD_ID  # 0x1005: bit 30 (generate) and bit 29 (29-bit) are not supported
 _BRAKE_SUBS = (1, 2, 3)
 _MS = 1_000_000
 CORRUPTIONS = ("short", "garbled")
@@ -66,7 +71,11 @@ class ExoFaults:
 class EmulatedExoBoard:
     """One exoskeleton board on the bus: decodes what it is sent, answers and broadcasts through `send`."""
 
-    def __init__(self, node_id: int, config: ExoBoardConfig, send: Send) -> None:
+    def __init__(
+        self, node_id: int, config: ExoBoardConfig, send: Send, sample: Sample | None = None
+    ) -> None:
+        """`sample` is called on a SYNC just before a synchronous TPDO is built, so that the reading it
+        carries is the goniometer at the SYNC's time (an emulator samples its plant into `measure`)."""
         if not 1 <= node_id <= co.MAX_NODE_ID:
             raise ValueError(f"node id {node_id} outside 1..{co.MAX_NODE_ID}")
         if not 0 <= config.serial_number <= 0xFFFFFFFF:
@@ -76,6 +85,7 @@ class EmulatedExoBoard:
         self.faults = ExoFaults()
         self.counters = co.FrameCounters()
         self._send_raw = send
+        self._sample = sample
         self.store = ObjectStore(load_specs(str(ex.EDS_PATH), node_id))
         self.sdo = SdoServer(node_id, self.store, self._send, self._accept_write)
         self._values = self.store.values
@@ -124,6 +134,7 @@ class EmulatedExoBoard:
         self._host_lost = False
         self._next_hb_ns = 0
         self._next_tpdo_ns = 0
+        self._syncs = 0
         self._load_communication()
         self._apply_brakes()
 
@@ -139,7 +150,11 @@ class EmulatedExoBoard:
         self._consumer_ns = time_ms * _MS
         tpdo = int(values[ex.TPDO1_COMM, ex.PDO_COB_ID_SUB])
         self._tpdo_cob = -1 if tpdo & ex.PDO_NOT_VALID else tpdo & co.MAX_STANDARD_ID
-        self._tpdo_ns = int(values[ex.TPDO1_COMM, ex.PDO_EVENT_TIMER_SUB]) * _MS
+        kind = int(values[ex.TPDO1_COMM, ex.PDO_TRANSMISSION_TYPE_SUB])
+        self._tpdo_every = kind if kind <= _MAX_CYCLIC_SYNC else 0  # SYNCs per TPDO; 0: event-driven
+        timer = int(values[ex.TPDO1_COMM, ex.PDO_EVENT_TIMER_SUB]) * _MS
+        self._tpdo_ns = 0 if self._tpdo_every else timer
+        self._sync_cob = int(values[ex.COB_ID_SYNC, 0]) & _SYNC_COB_ID_BITS
         rpdo = int(values[ex.RPDO1_COMM, ex.PDO_COB_ID_SUB])
         self._rpdo_cob = -1 if rpdo & ex.PDO_NOT_VALID else rpdo & co.MAX_STANDARD_ID
 
@@ -151,7 +166,8 @@ class EmulatedExoBoard:
         if old == _OPERATIONAL:
             self._engage_all()
         if new == _OPERATIONAL:
-            self._next_tpdo_ns = now_ns  # the first TPDO goes out at once
+            self._next_tpdo_ns = now_ns  # an event-driven TPDO goes out at once
+            self._syncs = 0
 
     def _on_nmt(self, data: bytes, now_ns: int) -> None:
         msg = co.decode_nmt(data)
@@ -248,6 +264,9 @@ class EmulatedExoBoard:
         elif arb_id == self._rpdo_cob:
             if self.state == _OPERATIONAL:
                 self._on_rpdo(data)
+        elif arb_id == self._sync_cob:
+            if self.state == _OPERATIONAL and self._tpdo_every:
+                self._on_sync(data)
         elif arb_id == self._sdo_rx:
             if self.state != _STOPPED:
                 self.sdo.on_request(data, now_ns)
@@ -264,6 +283,20 @@ class EmulatedExoBoard:
         if self._host_lost:
             self._host_lost = False
             self._clear_error(co.EmcyCode.HEARTBEAT)
+
+    def _on_sync(self, data: bytes | bytearray) -> None:
+        """A SYNC while operational: every n-th one samples the goniometer and sends TPDO1."""
+        counter = co.decode_sync(data)
+        self.counters.record(counter)
+        if isinstance(counter, co.DecodeError) or self._tpdo_cob < 0:
+            return
+        self._syncs += 1
+        if self._syncs < self._tpdo_every:
+            return
+        self._syncs = 0
+        if self._sample is not None:
+            self._sample()
+        self._send_tpdo()
 
     def _on_rpdo(self, data: bytes | bytearray) -> None:
         layout = self._rpdo_layout
@@ -358,8 +391,9 @@ class EmulatedExoBoard:
         elif index == ex.CONSUMER_HEARTBEAT:
             self._load_communication()
             self._consumer_active = False  # watch the (new) producer from its next heartbeat
-        elif index in (ex.TPDO1_COMM, ex.RPDO1_COMM):
+        elif index in (ex.TPDO1_COMM, ex.RPDO1_COMM, ex.COB_ID_SYNC):
             self._load_communication()
+            self._syncs = 0
         return 0
 
     def _refuse(self, index: int, subindex: int, value: Value) -> int:
@@ -376,8 +410,11 @@ class EmulatedExoBoard:
             restricted = not number & ex.PDO_NOT_VALID and co.is_restricted_can_id(can_id)
             if number & _COB_ID_INVALID_BITS or rtr_refused or restricted or (both_valid and moved):
                 return co.SdoAbortCode.INVALID_VALUE
-        pdo_type = subindex == ex.PDO_TRANSMISSION_TYPE_SUB and index in (ex.TPDO1_COMM, ex.RPDO1_COMM)
-        if pdo_type and number not in _EVENT_DRIVEN:
+        if subindex == ex.PDO_TRANSMISSION_TYPE_SUB and index in (ex.TPDO1_COMM, ex.RPDO1_COMM):
+            synchronous = index == ex.TPDO1_COMM and 1 <= number <= _MAX_CYCLIC_SYNC  # RPDO1: on reception
+            if not synchronous and number not in _EVENT_DRIVEN:
+                return co.SdoAbortCode.INVALID_VALUE
+        if index == ex.COB_ID_SYNC and number & ~_SYNC_COB_ID_BITS:
             return co.SdoAbortCode.INVALID_VALUE
         if index == ex.CONSUMER_HEARTBEAT and number >> 24:
             return co.SdoAbortCode.INVALID_VALUE

@@ -3,8 +3,8 @@ the CANopen exoskeleton board on a CAN bus.
 
 The daemon cannot tell it from the bench: it only sees ScienceMode 4 bytes and CANopen frames. Every
 pulse the stimulator accepts reaches the subject's muscle; the board's brake states lock the elbow;
-the goniometer is sampled into the board's TPDO. The same `advance_to` drives it in lockstep (a
-SimClock listener) and in real time (`spinal sim serve`).
+the goniometer is sampled into the board's TPDO at each SYNC the host sends. The same `advance_to`
+drives it in lockstep (a SimClock listener) and in real time (`spinal sim serve`).
 """
 
 from __future__ import annotations
@@ -19,11 +19,12 @@ from spinal.device_sim.rigs.fes_elbow.exo_board import EmulatedExoBoard, ExoBoar
 from spinal.device_sim.rigs.fes_elbow.plant import FesArmPlant
 from spinal.device_sim.rigs.fes_elbow.stimulator import EmulatedStimulator, StimPulse, StimulatorConfig
 from spinal.firmware_host.protocols import canopen_codec as co
+from spinal.firmware_host.protocols import sciencemode4 as sm
 from spinal.firmware_host.rigs.fes_elbow import exo_objects as ex
 
 DEVICES = ("stimulator", "exoskeleton")
 FRAME_LATENCY_NS = 1_000_000  # a CAN frame on the wire and through the board's firmware
-STIMULATOR_FAULTS = ("no_ack", "drop", "garble", "silent", "clear")
+STIMULATOR_FAULTS = ("no_ack", "drop", "garble", "duplicate", "refuse", "reboot", "silent", "clear")
 EXOSKELETON_FAULTS = ("silent", "stuck", "corrupt", "emcy", "clear")
 
 
@@ -50,7 +51,7 @@ class FesRig:
         self.bus = bus
         cfg = self.config
         self._muscles = {(cfg.connector, channel): muscle for channel, muscle in cfg.channels}
-        self.board = EmulatedExoBoard(cfg.node_id, cfg.board, self._send)
+        self.board = EmulatedExoBoard(cfg.node_id, cfg.board, self._send, self._measure)
         self.reset()
 
     def reset(self) -> None:
@@ -109,8 +110,8 @@ class FesRig:
     def advance_to(self, t_ns: int) -> None:
         """Bring the rig to `t_ns`. The bytes the host wrote since the last step reach the stimulator at
         the step's start (its pulses are integrated over the whole step); CAN frames reach the board
-        FRAME_LATENCY_NS later (bus and firmware), as on a bench, so the board's TPDO timer, which NMT
-        start sets going, runs just after the host's tick and every reading the host gets is one period
+        FRAME_LATENCY_NS later (bus and firmware), as on a bench, so the TPDO that answers the host's
+        SYNC samples the arm just after the host's tick and every reading the host gets is one period
         old, whatever the harness's step; then the arm and the board run to `t_ns`."""
         if t_ns < self.sim_ns:
             return
@@ -134,9 +135,11 @@ class FesRig:
 
     def fault(self, request: dict[str, Any]) -> str:
         """One fault request: `{"board": "stimulator", "fault": "no_ack" | "drop" (n) | "garble" (n) |
-        "silent" | "clear"}` or `{"board": "exoskeleton", "fault": "silent" | "stuck" | "corrupt" (mode) |
-        "emcy" (code, register) | "clear"}`. With `"after_armed_s": S` it waits until the board has been
-        operational and the stimulator in its low level for S seconds (so a test does not race start-up)."""
+        "duplicate" (n) | "refuse" (n, result: a ScienceMode result name or code, default ELECTRODE_ERROR) |
+        "reboot" | "silent" | "clear"}` or `{"board": "exoskeleton", "fault": "silent" | "stuck" |
+        "corrupt" (mode) | "emcy" (code, register) | "clear"}`. With `"after_armed_s": S` it waits until
+        the board has been operational and the stimulator in its low level for S seconds (so a test does
+        not race start-up)."""
         delay = request.get("after_armed_s")
         if delay is not None:
             if isinstance(delay, bool) or not isinstance(delay, int | float) or not 0 <= delay <= 3600:
@@ -158,7 +161,7 @@ class FesRig:
         kind = request.get("fault")
         n = request.get("n", 1)
         bad_n = isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 10_000
-        if kind in ("drop", "garble") and bad_n:
+        if kind in ("drop", "garble", "duplicate", "refuse") and bad_n:
             raise FaultError(f"n = {n!r}: must be a whole number of replies in [1, 10000]")
         stim = self.stimulator
         if kind == "no_ack":
@@ -167,6 +170,12 @@ class FesRig:
             stim.drop_acks(n)
         elif kind == "garble":
             stim.garble_replies(n)
+        elif kind == "duplicate":
+            stim.duplicate_replies(n)
+        elif kind == "refuse":
+            stim.refuse_pulses(n, _refusal(request.get("result", "ELECTRODE_ERROR")))
+        elif kind == "reboot":
+            stim.reboot()
         elif kind == "silent":
             stim.set_silent()
         elif kind == "clear":
@@ -180,6 +189,8 @@ class FesRig:
         if target == "stimulator":
             if request.get("fault") not in STIMULATOR_FAULTS:
                 raise FaultError(f"unknown stimulator fault {request.get('fault')!r}")
+            if request.get("fault") == "refuse":
+                _refusal(request.get("result", "ELECTRODE_ERROR"))
         elif target == "exoskeleton":
             if request.get("fault") not in EXOSKELETON_FAULTS:
                 raise FaultError(f"unknown exoskeleton fault {request.get('fault')!r}")
@@ -201,3 +212,18 @@ class FesRig:
     def close(self) -> None:
         self.serial.close()
         self.bus.shutdown()
+
+
+def _refusal(result: Any) -> int:
+    """A refusal's result code from its ScienceMode 4 name (any case) or number; success is none."""
+    code = None
+    if isinstance(result, str) and result.upper() in sm.Result.__members__:
+        code = sm.Result[result.upper()]
+    elif isinstance(result, int) and not isinstance(result, bool) and result in set(sm.Result):
+        code = sm.Result(result)
+    if code is None or code == sm.Result.SUCCESSFUL:
+        names = ", ".join(r.name for r in sm.Result if r != sm.Result.SUCCESSFUL)
+        raise FaultError(
+            f"refuse result = {result!r}: must be a ScienceMode 4 result other than success ({names})"
+        )
+    return int(code)

@@ -3,8 +3,8 @@
 A pure byte processor: `receive` takes what the host wrote, `write` gets the device's replies, and
 `on_pulse` gets each pulse the device delivers. It answers the general commands, requires Ll_Init
 before Ll_Channel_Config, refuses what the device would refuse with the owner's result codes and
-carries on with the session. Faults (no acknowledgement, garbled replies, silence) are set on
-`faults` or with the methods below.
+carries on with the session. Faults (no acknowledgement, garbled or doubled replies, refused pulses,
+silence) are set on `faults` or with the methods below.
 
 Where Hasomed's documents leave the device's answer open, the choices made here are named in the
 docstrings ("emulator choice").
@@ -56,20 +56,32 @@ class StimPulse:
 
 @dataclass
 class StimulatorFaults:
-    """Active faults: replies dropped (all, or the next N), the next N replies garbled, or silence."""
+    """Active faults: replies dropped (all, or the next N), the next N replies garbled or sent twice,
+    the next N pulses refused (with `refuse_result`, as for a detached electrode), or silence."""
 
     no_ack: bool = False
     drop_next: int = 0
     garble_next: int = 0
+    duplicate_next: int = 0
+    refuse_next: int = 0
+    refuse_result: int = int(sm.Result.ELECTRODE_ERROR)
     silent: bool = False
 
     def any_active(self) -> bool:
-        return self.no_ack or self.drop_next > 0 or self.garble_next > 0 or self.silent
+        return (
+            self.no_ack
+            or self.drop_next > 0
+            or self.garble_next > 0
+            or self.duplicate_next > 0
+            or self.silent
+        )
 
     def clear(self) -> None:
         self.no_ack = False
         self.drop_next = 0
         self.garble_next = 0
+        self.duplicate_next = 0
+        self.refuse_next = 0
         self.silent = False
 
 
@@ -81,6 +93,7 @@ class StimulatorCounters:
     replies_sent: int = 0
     replies_dropped: int = 0
     replies_garbled: int = 0
+    replies_duplicated: int = 0
     pulses: int = 0
     refused: dict[int, int] = field(default_factory=dict)  # result code -> count
     unknown_commands: int = 0
@@ -133,9 +146,27 @@ class EmulatedStimulator:
         """Corrupt one byte of each of the next `n` replies (the host's CRC check must catch it)."""
         self.faults.garble_next = n
 
+    def duplicate_replies(self, n: int) -> None:
+        """Send each of the next `n` replies twice (a device or link that repeats itself)."""
+        self.faults.duplicate_next = n
+
+    def refuse_pulses(self, n: int, result: int = int(sm.Result.ELECTRODE_ERROR)) -> None:
+        """Refuse the next `n` executed channel configs with `result` and deliver none of them (the device
+        found an electrode off, say); the session goes on."""
+        if not 0 < result <= 0xFF:
+            raise ValueError(f"result {result!r} must be a non-zero u8 (0 is success)")
+        self.faults.refuse_next = n
+        self.faults.refuse_result = result
+
     def set_silent(self, silent: bool = True) -> None:
         """A device that hears nothing and says nothing (unplugged, hung), and stimulates nothing."""
         self.faults.silent = silent
+
+    def reboot(self) -> None:
+        """The device restarts by itself (a brown-out, its watchdog): out of its low level, high voltage
+        off, as after power-on; the host is not told, it must notice."""
+        self.ll_initialized = False
+        self.high_voltage = int(sm.HighVoltage.OFF)
 
     def clear_faults(self) -> None:
         self.faults.clear()
@@ -234,6 +265,9 @@ class EmulatedStimulator:
 
     def _channel_config(self, msg: sm.LlChannelConfig, number: int, now_ns: int) -> None:
         result = self._check_config(msg)
+        if result == _OK and msg.execute and self.faults.refuse_next > 0:
+            self.faults.refuse_next -= 1
+            result = self.faults.refuse_result
         if result != _OK:
             self.counters.refuse(result)
         elif msg.execute:
@@ -294,5 +328,9 @@ class EmulatedStimulator:
                 self.counters.replies_garbled += 1
                 i = sm.HEADER_SIZE + (len(data) - sm.HEADER_SIZE - 1) // 2
                 data = data[:i] + bytes((data[i] ^ _GARBLE_MASK,)) + data[i + 1 :]
+            elif f.duplicate_next > 0:
+                f.duplicate_next -= 1
+                self.counters.replies_duplicated += 1
+                self._write(data)
         self.counters.replies_sent += 1
         self._write(data)

@@ -26,6 +26,7 @@ class FesDriver:
 
     def read(self, now_ns: int) -> None:
         self.stim.read(now_ns)
+        self.exo.read(now_ns)
 
     def write(self, command: np.ndarray, supervised: np.ndarray, now_ns: int) -> None:
         self.stim.write(command, now_ns)

@@ -3,8 +3,10 @@
 Start-up, one step a tick once the one before it was answered: NMT reset communication (wait for the
 boot-up), SDO writes of the board's consumer heartbeat (0x1016, watching this host) and producer
 heartbeat (0x1017), an SDO read of the identity's product code (0x1018:2), NMT start. Every tick it
-sends the host's heartbeat (at its period) and RPDO1 with the brake commands; TPDO1 is decoded into
-angle, velocity, derived acceleration and brake states, the board's heartbeat and EMCY into its state.
+sends SYNC (the board samples the goniometer and answers with TPDO1, its EDS's transmission type 1, so
+each reading answers one tick and the next tick knows whether it came), the host's heartbeat (at its
+period) and RPDO1 with the brake commands; TPDO1 is decoded into angle, velocity, derived acceleration
+and brake states, the board's heartbeat and EMCY into its state.
 
 The `canopen` package is not used here: its SDO client blocks until the answer comes, which cannot
 work on the lockstep clock (the board answers only when the clock moves) and would stall a real-time
@@ -48,6 +50,7 @@ class ExoDriver:
         self.host = int(e["host_node_id"])
         self.counters_ = co.FrameCounters()
         self._heartbeat_cob, self._heartbeat_data = co.encode_heartbeat(self.host, co.NmtState.OPERATIONAL)
+        self._sync_cob, self._sync_data = co.encode_sync()
         self._rpdo_cob = co.cob_id(co.Function.RPDO1, self.node)
         # RPDO1 payloads for the eight brake combinations, packed once.
         self._rpdo = {
@@ -55,10 +58,10 @@ class ExoDriver:
         }
         self._heartbeat_every = round(e["host_heartbeat_ms"] * spec.rate_hz / 1000.0)
         self._ticks = 0
+        self._tpdos_seen = 0
         self._timeout_ns = round(e["sdo_timeout_s"] * 1e9)
         self._consumer = ex.consumer_heartbeat_value(self.host, int(e["consumer_heartbeat_ms"]))
         self._producer_ms = int(e["heartbeat_ms"])
-        self._last_tpdo = b""
         self._last_velocity = float("nan")
         self._last_tpdo_ns = 0
         self._steps: list[tuple[str, Callable[[], None]]] = [
@@ -108,15 +111,7 @@ class ExoDriver:
         obs[5] = b2
         self._last_velocity = velocity
         self._last_tpdo_ns = now_ns
-        raw = bytes(data)
-        if raw == self._last_tpdo:
-            s.same_readings += 1
-            pulsed = s.pulsed_last_tick
-            s.pulsed_readings = s.pulsed_readings + 1 if pulsed[0] or pulsed[1] else 0
-        else:
-            s.same_readings = 0
-            s.pulsed_readings = 0
-            self._last_tpdo = raw
+        s.angle_counts = angle
         s.angle_stamp_ns = now_ns
         s.tpdos += 1
 
@@ -241,11 +236,22 @@ class ExoDriver:
 
     # -- every tick -----------------------------------------------------------------------------
 
+    def read(self, now_ns: int) -> None:
+        """Stamp the rig tick in which a new reading arrived (its frames reached the handlers in the
+        daemon's receive phase, on this tick or on a base tick since the last rig tick)."""
+        s = self.state
+        if s.tpdos != self._tpdos_seen:
+            self._tpdos_seen = s.tpdos
+            s.reading_tick_ns = now_ns
+
     def write(self, supervised: np.ndarray, now_ns: int) -> None:
-        """The host's heartbeat at its period, and the brake commands."""
+        """SYNC, the host's heartbeat at its period, and the brake commands. SYNC goes first (after a
+        start-up step, so the NMT start's tick already gets its reading): the TPDO it asks for reports
+        the brakes as they were before this tick's command."""
         if self._step < len(self._steps):
             self._advance(now_ns)
         port = self.port
+        port.send(self._sync_cob, self._sync_data)
         if self._ticks % self._heartbeat_every == 0:
             port.send(self._heartbeat_cob, self._heartbeat_data)
         self._ticks += 1

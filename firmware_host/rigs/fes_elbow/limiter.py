@@ -5,11 +5,12 @@ The safe state is stimulation off and every brake on. Any of these latches it on
 is above the subject's cap or whose width is above its cap; two pulses on a channel closer than the
 minimum interval; biceps and triceps on one tick unless the policy's envelope allows it; more pulses
 per minute on a channel than the config allows; the elbow outside its range; a goniometer reading
-older than its age limit, or frozen while pulses are delivered; an acknowledgement not in time, a
-refusal or an error from the stimulator; an EMCY or a lost or non-operational exoskeleton board; a
-repetition running longer than its timeout. The brake trigger ends a repetition instead: within the
-tolerance of the target with the velocity near zero, the elbow brake engages and stimulation stops
-for the rest of the repetition; that tick is the setting time.
+older than its age limit (by default: a tick without the reading that answers the last tick's SYNC),
+or still while pulses that should move the elbow are delivered; an acknowledgement not in time, a
+refusal, an error or a reply nobody asked for from the stimulator; an EMCY or a lost or
+non-operational exoskeleton board; a repetition running longer than its timeout. The brake trigger
+ends a repetition instead: within the tolerance of the target with the velocity near zero, the elbow
+brake engages and stimulation stops for the rest of the repetition; that tick is the setting time.
 """
 
 from __future__ import annotations
@@ -47,11 +48,25 @@ class FesLimiter:
         self.settle_velocity = float(s["brake_velocity_deg_s"])
         self.angle_lo = float(s["angle_min_deg"])
         self.angle_hi = float(s["angle_max_deg"])
-        # Readings are stamped with the tick's wake time: half a period of tolerance keeps wake jitter
-        # from deciding whether a reading is "older than 2 periods" (in lockstep it changes nothing).
+        # Readings are stamped with the wake time of the rig tick that first saw them: half a period of
+        # tolerance keeps wake jitter from deciding how many ticks old one is (in lockstep it changes
+        # nothing). With the default 0, a tick without a new reading goes SAFE.
         self.max_age_ns = round((s["goniometer_max_age_periods"] + 0.5) * period_ns)
+        self.period_ns = period_ns
         self.heartbeat_max_ns = round(2.5 * spec.exoskeleton["heartbeat_ms"] * 1e6)
-        self.frozen_ticks = int(s["goniometer_frozen_ticks"])
+        # A pulse should move the elbow when it is on one channel alone with at least this charge (a
+        # share of the subject's largest: current cap × width cap); this many of them with the angle not
+        # changing mean the goniometer is stuck.
+        self.still_pulses = int(s["goniometer_still_pulses"])
+        width_cap = float(spec.subject["pulse_width_max_us"])
+        share = float(s["moving_pulse_charge"])
+        self.moving_charge = tuple(
+            share * float(spec.subject[f"{ch}_current_max_ma"]) * width_cap for ch in CHANNELS
+        )
+        self._seen_tpdos = 0
+        self._still_counts = 0  # the angle those pulses did not move
+        self._unmoved = 0  # pulses the reading should reflect that did not move the angle
+        self._drove = False  # the last tick's pulse should move the elbow (its reading comes next tick)
         self.timeout_ns = round(s["episode_timeout_s"] * 1e9)
         self.interval_ns = round(s["min_pulse_interval_s"] * 1e9) - period_ns // 2
         self.min_interval_ms = s["min_pulse_interval_s"] * 1e3
@@ -75,7 +90,10 @@ class FesLimiter:
         s = self.state
         s.episode_start_ns = now_ns
         s.settled_ns = NEVER
-        s.pulsed_readings = 0
+        self._seen_tpdos = s.tpdos
+        self._still_counts = s.angle_counts
+        self._unmoved = 0
+        self._drove = False
         self._episode = True
 
     # -- the Limiter interface ------------------------------------------------------------------
@@ -97,16 +115,19 @@ class FesLimiter:
             return f"exoskeleton board is {_nmt_name(s.exo_state)}, not operational"
         if now_ns - s.exo_heartbeat_ns > self.heartbeat_max_ns:
             return f"exoskeleton heartbeat lost: {(now_ns - s.exo_heartbeat_ns) / 1e6:.0f} ms old"
-        age = now_ns - s.angle_stamp_ns
+        age = now_ns - s.reading_tick_ns
         if age > self.max_age_ns:
-            if s.angle_stamp_ns == NEVER:
+            if s.reading_tick_ns == NEVER:
                 return "goniometer never received"
-            return f"goniometer stale: {age / 1e6:.1f} ms old > {self.max_age_ns / 1e6:.1f} ms"
+            ticks = round(age / self.period_ns)
+            return f"goniometer stale: no reading for {ticks} tick(s) ({age / 1e6:.1f} ms)"
         angle = float(s.observed[0])
         if not self.angle_lo <= angle <= self.angle_hi:
             return f"elbow at {angle:.1f}° outside [{self.angle_lo:g}, {self.angle_hi:g}]°"
-        if s.pulsed_readings >= self.frozen_ticks:
-            return f"goniometer frozen: {s.pulsed_readings} identical readings while pulses were delivered"
+        if self._episode and self._still(s):
+            return (
+                f"goniometer stuck: {self._unmoved} pulses that should move the elbow left it at {angle:.1f}°"
+            )
         if self._episode and s.settled_ns == NEVER and now_ns - s.episode_start_ns >= self.timeout_ns:
             return f"repetition timeout: not settled within {self.timeout_ns / 1e9:g} s"
         return None
@@ -169,6 +190,23 @@ class FesLimiter:
         supervised[1] = 1.0
         supervised[2] = 1.0
         return None
+
+    def _still(self, s: ElbowState) -> bool:
+        """Count, with each new reading, the driving pulse it is the first to reflect (a reading samples
+        the arm just after the tick's pulses, so it shows the pulses of the tick before) while the angle
+        stays where it was; True once there are too many."""
+        if s.tpdos == self._seen_tpdos:
+            return False
+        self._seen_tpdos = s.tpdos
+        if s.angle_counts != self._still_counts or s.brake_engaged[0] >= 0.5:
+            self._still_counts = s.angle_counts
+            self._unmoved = 0
+        elif self._drove:
+            self._unmoved += 1
+        charge = s.charge_last_tick
+        moving = self.moving_charge
+        self._drove = (charge[0] >= moving[0]) != (charge[1] >= moving[1])
+        return self._unmoved >= self.still_pulses
 
     @staticmethod
     def _hold(command: np.ndarray, supervised: np.ndarray) -> None:

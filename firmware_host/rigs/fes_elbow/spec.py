@@ -183,20 +183,31 @@ SAFETY = Section(
         Key(
             "goniometer_max_age_periods",
             "float",
-            2.0,
-            lo=0.5,
+            0.0,
+            lo=0.0,
             hi=100.0,
             unit="periods",
-            doc="an angle older than this many rig periods (+ ½ for wake jitter) goes SAFE",
+            doc="an angle older than this many rig periods (+ ½ for wake jitter) goes SAFE; 0: every tick "
+            "must bring the reading that answers the last tick's SYNC",
         ),
         Key(
-            "goniometer_frozen_ticks",
+            "goniometer_still_pulses",
             "int",
-            25,
-            lo=2,
+            10,
+            lo=1,
             hi=100_000,
-            unit="ticks",
-            doc="this many bit-identical readings in a row, each with a pulse delivered, go SAFE",
+            unit="pulses",
+            doc="this many pulses that should move the elbow, with the angle not changing, go SAFE (stuck)",
+        ),
+        Key(
+            "moving_pulse_charge",
+            "float",
+            0.5,
+            lo=0.0,
+            hi=1.0,
+            lo_open=True,
+            doc="a pulse on one channel alone with at least this share of the subject's largest charge "
+            "(current cap × pulse_width_max_us) should move the elbow",
         ),
         Key(
             "episode_timeout_s",
@@ -358,7 +369,8 @@ class FesSpec(RigSpec):
     def bus_usage(self, base_hz: float) -> dict[str, list[FrameFlow | SerialFlow]]:
         e = self.exoskeleton
         can: list[FrameFlow | SerialFlow] = [
-            FrameFlow("TPDO1 angle, velocity, brakes", ex.TPDO1.size, 1000.0 / ex.TPDO1_EVENT_TIMER_MS),
+            FrameFlow("SYNC", 0, self.rate_hz),
+            FrameFlow("TPDO1 angle, velocity, brakes (one per SYNC)", ex.TPDO1.size, self.rate_hz),
             FrameFlow("RPDO1 brake commands", ex.RPDO1.size, self.rate_hz),
             FrameFlow("board heartbeat", 1, 1000.0 / e["heartbeat_ms"]),
             FrameFlow("host heartbeat", 1, 1000.0 / e["host_heartbeat_ms"]),
@@ -445,10 +457,11 @@ def parse(
                 f"[{prefix}subject] {key} = {subject[key]}: outside the elbow range "
                 f"[{safety['angle_min_deg']}, {safety['angle_max_deg']}]"
             )
-    if stim["ack_timeout_s"] > safety["goniometer_max_age_periods"] / rate:
+    reading_due_s = (safety["goniometer_max_age_periods"] + 1.0) / rate
+    if stim["ack_timeout_s"] > reading_due_s + 1e-12:
         raise ConfigError(
-            f"[{prefix}stimulator] ack_timeout_s = {stim['ack_timeout_s']}: must not exceed the goniometer's "
-            f"age limit ({safety['goniometer_max_age_periods'] / rate:g} s)"
+            f"[{prefix}stimulator] ack_timeout_s = {stim['ack_timeout_s']}: must not exceed the time the "
+            f"goniometer's reading may take ({reading_due_s:g} s: goniometer_max_age_periods + 1 periods)"
         )
     pol = read_table(f"{prefix}policy", table.get("policy"), POLICY.keys, base_dir)
     if pol["require_signature"] and not pol["trusted_keys"]:

@@ -21,11 +21,12 @@ class ElbowState:
         obs.fill(np.nan)  # not known until the board's first TPDO
         self.observed = obs
         self.brake_engaged = obs[3:6]
-        # Goniometer (TPDO1): arrival stamp, and how many bit-identical payloads came in a row.
+        # Goniometer (TPDO1): arrival stamp, the rig tick that first saw it (a multi-rig loop drains
+        # frames every base tick), how many have come, and the last angle in its 0.1° counts.
         self.angle_stamp_ns = NEVER
+        self.reading_tick_ns = NEVER
         self.tpdos = 0
-        self.same_readings = 0
-        self.pulsed_readings = 0  # of those, how many followed a tick that delivered a pulse
+        self.angle_counts = 0
         # Exoskeleton board: heartbeat (NMT state and stamp), a latched EMCY, the start-up's outcome.
         self.exo_state = -1
         self.exo_heartbeat_ns = NEVER
@@ -41,6 +42,7 @@ class ElbowState:
         self.episode_start_ns = NEVER
         self.settled_ns = NEVER
         self.pulsed_last_tick = [False, False]  # per channel: did the last tick deliver a pulse
+        self.charge_last_tick = [0.0, 0.0]  # per channel: that pulse's current × width (mA·µs = nC)
 
     @property
     def angle_deg(self) -> float:

@@ -1,14 +1,18 @@
 """The stimulator driver: ScienceMode 4 on the serial port, one pulse per channel per tick when asked.
 
 Start-up is what host software sends first (Get_Device_Id, Get_Extended_Version, Get_Stim_Status),
-then Ll_Init, one request per tick, each sent once the one before it was acknowledged. Every packet's
-acknowledgement is tracked by its packet number: a refusal, an unsolicited General_Error, or an
-acknowledgement later than the timeout is left in the rig's state for the limiter to act on.
+then Ll_Init, one request per tick, each sent once the one before it was acknowledged. Once the low level
+is up, every tick sends a request: its pulses, or Get_Stim_Status when it has none (which also checks the
+device is still in its low level), so a silent stimulator shows on the next tick whether or not the
+policy pulses. Every packet's acknowledgement is tracked by its packet number: a refusal, an unsolicited
+General_Error, an acknowledgement not in time, or one for a packet that awaits none (a duplicate or a
+stray: the device or the link is broken) is left in the rig's state for the limiter to act on.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from typing import Any
 
 import numpy as np
@@ -21,7 +25,10 @@ from spinal.firmware_host.transports.serial_transport import SerialPort
 log = logging.getLogger(__name__)
 
 _CONFIG_ACK = int(sm.Cmd.LL_CHANNEL_CONFIG_ACK)
+_STATUS_ACK = int(sm.Cmd.GET_STIM_STATUS_ACK)
 _OK = int(sm.Result.SUCCESSFUL)
+_LL_INITIALIZED = int(sm.StimStatus.LL_INITIALIZED)
+KEEPALIVE = "stimulator status"  # the label of the tick's Get_Stim_Status when it has no pulse
 # A request's acknowledgement is its command number + 1.
 _ACK_OF: dict[type, int] = {
     sm.GetDeviceId: int(sm.Cmd.GET_DEVICE_ID_ACK),
@@ -45,6 +52,20 @@ def _result_name(code: int) -> str:
         return f"result {code}"
 
 
+def _status_name(code: int) -> str:
+    try:
+        return sm.StimStatus(code).name
+    except ValueError:
+        return str(code)
+
+
+def _command_name(code: int) -> str:
+    try:
+        return sm.Cmd(code).name
+    except ValueError:
+        return f"command {code}"
+
+
 class StimulatorDriver:
     """Encodes channel configs, decodes acknowledgements, and runs the stimulator's start-up."""
 
@@ -59,13 +80,22 @@ class StimulatorDriver:
         self._labels = tuple(f"{ch} pulse" for ch in CHANNELS)
         self._connector = int(stim["connector"])
         self._gap = int(stim["interphase_gap_us"])
-        self._timeout_ns = round(stim["ack_timeout_s"] * 1e9)
+        # Acknowledgements are read once a tick: one is late on the first tick at least the timeout
+        # after its packet went out, judged with half a period of tolerance for wake jitter.
+        self._timeout_ms = stim["ack_timeout_s"] * 1e3
+        period = spec.period_ns
+        self._late_ns = math.ceil(round(stim["ack_timeout_s"] * 1e9) / period) * period - period // 2
         self._number = 0
         # packet number -> (the acknowledgement's command, when it was sent, what it was)
         self.pending: dict[int, tuple[int, int, str]] = {}
+        # Packets of a session given up (a restart): their acknowledgement may still come, and is dropped.
+        self._abandoned: set[int] = set()
+        self._keepalive = [sm.encode(sm.GetStimStatus(), n) for n in range(sm.PACKET_NUMBER_MODULO)]
         self._step = len(STARTUP)
         self.pulses = [0, 0]
+        self.keepalives = 0
         self.stray_acks = 0
+        self.abandoned_acks = 0
         self.write_failures = 0
         self.device: dict[str, Any] = {}
 
@@ -74,6 +104,8 @@ class StimulatorDriver:
     def _next_number(self) -> int:
         n = self._number
         self._number = (n + 1) & (sm.PACKET_NUMBER_MODULO - 1)
+        if self._abandoned:
+            self._abandoned.discard(n)
         return n
 
     def _send(self, msg: sm.Message, what: str, now_ns: int) -> None:
@@ -83,7 +115,8 @@ class StimulatorDriver:
             self.write_failures += 1
 
     def start(self, now_ns: int) -> None:
-        """Begin the start-up (again): forget what was pending, send its first request."""
+        """Begin the start-up (again): give up what was pending, send its first request."""
+        self._abandoned.update(self.pending)
         self.pending.clear()
         self.framer.reset()
         self.state.stim_ready = False
@@ -105,14 +138,19 @@ class StimulatorDriver:
         self._send(msg, what, now_ns)
 
     def write(self, command: np.ndarray, now_ns: int) -> None:
-        """A biphasic pulse on each channel whose width is above zero (the limiter quantised both)."""
+        """A biphasic pulse on each channel whose width is above zero (the limiter quantised both); with
+        the low level up and no pulse, Get_Stim_Status, so the device answers every tick."""
         if self._step < len(STARTUP):
             self._advance(now_ns)
-        pulsed = self.state.pulsed_last_tick
+        state = self.state
+        pulsed = state.pulsed_last_tick
+        charge = state.charge_last_tick
         values = command.tolist()
+        sent = False
         for i, channel in enumerate(self._channels):
             width = int(values[2 * i + 1])
             pulsed[i] = width > 0
+            charge[i] = 0.0
             if width <= 0:
                 continue
             current = values[2 * i]
@@ -120,12 +158,20 @@ class StimulatorDriver:
             try:
                 data = sm.encode_biphasic_config(number, channel, current, width, self._connector, self._gap)
             except ValueError as exc:  # the limiter quantises and caps first: this is a bug, not a pulse
-                self.state.stim_fault = f"pulse not encodable: {exc}"
+                state.stim_fault = f"pulse not encodable: {exc}"
                 pulsed[i] = False
                 continue
             self.pending[number] = (_CONFIG_ACK, now_ns, self._labels[i])
             self.pulses[i] += 1
+            charge[i] = current * width
+            sent = True
             if not self.port.write(data):
+                self.write_failures += 1
+        if not sent and state.stim_ready:
+            number = self._next_number()
+            self.pending[number] = (_STATUS_ACK, now_ns, KEEPALIVE)
+            self.keepalives += 1
+            if not self.port.write(self._keepalive[number]):
                 self.write_failures += 1
 
     def stop(self, now_ns: int) -> None:
@@ -143,20 +189,37 @@ class StimulatorDriver:
         if data:
             for packet in self.framer.feed(data):
                 self._on_packet(packet)
-        if self.pending:
+        if self.pending and self.state.ack_late is None:
             for number, (_, sent_ns, what) in self.pending.items():
-                if now_ns - sent_ns >= self._timeout_ns and self.state.ack_late is None:
+                if now_ns - sent_ns >= self._late_ns:
                     self.state.ack_late = (
-                        f"no acknowledgement of {what} (packet {number}) within {self._timeout_ns / 1e6:g} ms"
+                        f"no acknowledgement of {what} (packet {number}) within {self._timeout_ms:g} ms"
                     )
+                    break
+
+    def _stray(self, packet: sm.Packet) -> None:
+        """An acknowledgement for a packet that awaits none: a protocol fault, unless its packet was given
+        up at a restart (a late reply to the session before)."""
+        if packet.number in self._abandoned:
+            self._abandoned.discard(packet.number)
+            self.abandoned_acks += 1
+            return
+        self.stray_acks += 1
+        if self.state.stim_fault is None:
+            self.state.stim_fault = (
+                f"stimulator sent {_command_name(packet.command)} for packet {packet.number}, which awaits "
+                "no such acknowledgement (a duplicate or a stray reply)"
+            )
 
     def _on_packet(self, packet: sm.Packet) -> None:
         if packet.command == _CONFIG_ACK and len(packet.data) >= 3:  # the hot path: no objects built
             self.decoded.decoded += 1
-            entry = self.pending.pop(packet.number, None)
+            entry = self.pending.get(packet.number)
             if entry is None or entry[0] != _CONFIG_ACK:
-                self.stray_acks += 1
-            elif packet.data[0] != _OK:
+                self._stray(packet)
+                return
+            del self.pending[packet.number]
+            if packet.data[0] != _OK:
                 result = _result_name(packet.data[0])
                 self.state.stim_fault = f"stimulator refused {entry[2]} (packet {packet.number}): {result}"
             return
@@ -167,12 +230,17 @@ class StimulatorDriver:
         if isinstance(msg, sm.GeneralError):
             self.state.stim_fault = f"stimulator General_Error: {_result_name(msg.result)}"
             return
-        entry = self.pending.pop(packet.number, None)
-        if entry is None or entry[0] != packet.command:
-            self.stray_acks += 1
-            if isinstance(msg, sm.UnknownCommand):
-                self.state.stim_fault = f"stimulator answered Unknown_Command: {_result_name(msg.result)}"
+        entry = self.pending.get(packet.number)
+        if isinstance(msg, sm.UnknownCommand) and entry is not None:
+            del self.pending[packet.number]
+            self.state.stim_fault = (
+                f"stimulator answered {entry[2]} with Unknown_Command: {_result_name(msg.result)}"
+            )
             return
+        if entry is None or entry[0] != packet.command:
+            self._stray(packet)
+            return
+        del self.pending[packet.number]
         result = getattr(msg, "result", _OK)
         if result != _OK:
             self.state.stim_fault = f"stimulator refused {entry[2]}: {_result_name(result)}"
@@ -183,6 +251,9 @@ class StimulatorDriver:
             self.device["firmware"] = ".".join(map(str, msg.firmware))
             self.device["science_mode"] = ".".join(map(str, msg.science_mode))
         elif isinstance(msg, sm.GetStimStatusAck):
+            if entry[2] == KEEPALIVE and msg.stim_status != _LL_INITIALIZED and self.state.stim_ready:
+                status = _status_name(msg.stim_status)
+                self.state.stim_fault = f"stimulator left its low level: status {status}"
             self.device["stim_status"] = msg.stim_status
         elif isinstance(msg, sm.LlInitAck) and self._step == len(STARTUP) - 1:
             self.state.stim_ready = True
@@ -195,7 +266,9 @@ class StimulatorDriver:
             "framing": self.framer.counters.as_dict(),
             "pulses": dict(zip(CHANNELS, self.pulses, strict=True)),
             "pending_acks": len(self.pending),
+            "status_requests": self.keepalives,
             "stray_acks": self.stray_acks,
+            "late_acks_of_an_earlier_session": self.abandoned_acks,
             "write_failures": self.write_failures,
             "device": dict(self.device),
         }
