@@ -427,3 +427,23 @@ def test_the_episode_api_returns_the_rows_of_spinal_run_lockstep(cfg: DaemonConf
     angle = episode.signal("elbow.angle_deg")
     assert angle.shape == (len(cli_rows),) and np.nanmax(angle) < episode.metrics()["target_deg"] + 5.0
     assert (episode.rows["fes"]["state"] == SafetyState.RUNNING).sum() > 50
+
+
+def test_normal_runs_trip_no_device_or_sensor_fault() -> None:
+    """Every task of both papers with the shipped PID, two seeds each: the only stop is the repetition's
+    own timeout. And seed 003's step probe (ū = 400 µs every tick for 50 ticks, the arm held still by
+    stimulation at the end, where a stuck-goniometer rule would trip first) on every subject's agonist,
+    twice: it raises if a repetition stops early."""
+    from spinal.tools.fes.step_probe import StepProbeConfig, probe
+    from spinal.tools.fes.tasks import TASKS, base_config, task_config
+
+    base = base_config()
+    for task in TASKS:
+        for seed in (1, 2):
+            summary = run_episode(task_config(base, task), 3.0, seed=seed).summary
+            causes = safe_causes(summary)
+            assert "RUNNING" in [to for _, to, _ in transitions(summary)], (task, seed)
+            assert all("repetition timeout" in c for c in causes), (task, seed, causes)
+    for subject, channel in sorted({(t.subject, t.agonist) for t in TASKS}):
+        response = probe(base, subject, channel, StepProbeConfig(repetitions=2))
+        assert response.y.shape == (2, 50) and np.abs(response.y[:, -1]).min() > 5.0, (subject, response.y)
