@@ -125,7 +125,8 @@ def _tap(emulator: EmulatorThread, daemon: Daemon, tap: FesTap) -> None:
         board_send(msg, timeout)
 
     def faulted(request: dict[str, Any]) -> str:
-        tap.fault_ns = time.perf_counter_ns()
+        if "after_armed_s" not in request:  # applied now, not scheduled
+            tap.fault_ns = time.perf_counter_ns()
         return str(fault(request))
 
     emu.stimulator._write = said  # type: ignore[attr-defined]
@@ -170,6 +171,8 @@ def fes_fault_run(name: str, quiet_s: float = 0.6, seconds: float = 2.6) -> dict
     causes = [t["cause"] for t in rig["safety_transitions"] if t["to"] == "SAFE"]
     out: dict[str, Any] = {
         "cause": causes[0] if causes else None,
+        "fault_applied": tap.fault_ns
+        >= 0,  # not when the rig went SAFE first (the trigger waits for running)
         "missed_deadlines": summary["missed_deadlines"],
     }
     all_on = 0b111
@@ -229,6 +232,7 @@ def fes_case(repetitions: int) -> dict[str, Any]:
         limit = FES_PERIOD_MS * (1 if name == "EMCY" else 2)
         per_fault[name] = {
             "causes": sorted({str(r["cause"]) for r in runs}),
+            "safe_before_the_fault": len([r for r in runs if not r["fault_applied"]]),
             "stopped": f"{len(done)}/{len(runs)}",
             "brakes_on_ms": _stats([r["brakes_on_ms"] for r in done]) if done else None,
             "ll_stop_ms": _stats([r["ll_stop_ms"] for r in done]) if done else None,
