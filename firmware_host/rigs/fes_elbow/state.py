@@ -41,8 +41,7 @@ class ElbowState:
         # The episode (one RUNNING stretch): when it began, and the tick the brake trigger fired.
         self.episode_start_ns = NEVER
         self.settled_ns = NEVER
-        self.pulsed_last_tick = [False, False]  # per channel: did the last tick deliver a pulse
-        self.charge_last_tick = [0.0, 0.0]  # per channel: that pulse's current × width (mA·µs = nC)
+        self.charge_last_tick = [0.0, 0.0]  # per channel: the last tick's pulse, current × width (nC); 0 none
 
     @property
     def angle_deg(self) -> float:

@@ -143,13 +143,11 @@ class StimulatorDriver:
         if self._step < len(STARTUP):
             self._advance(now_ns)
         state = self.state
-        pulsed = state.pulsed_last_tick
         charge = state.charge_last_tick
         values = command.tolist()
         sent = False
         for i, channel in enumerate(self._channels):
             width = int(values[2 * i + 1])
-            pulsed[i] = width > 0
             charge[i] = 0.0
             if width <= 0:
                 continue
@@ -159,7 +157,6 @@ class StimulatorDriver:
                 data = sm.encode_biphasic_config(number, channel, current, width, self._connector, self._gap)
             except ValueError as exc:  # the limiter quantises and caps first: this is a bug, not a pulse
                 state.stim_fault = f"pulse not encodable: {exc}"
-                pulsed[i] = False
                 continue
             self.pending[number] = (_CONFIG_ACK, now_ns, self._labels[i])
             self.pulses[i] += 1
