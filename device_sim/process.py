@@ -17,25 +17,38 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
+from spinal.rt.process import start_pinned
+
 
 class EmulatorProcessError(RuntimeError):
     """The emulator process did not come up; the message carries what it said."""
 
 
 class EmulatorProcess:
-    """A running `spinal sim serve`; `addresses` maps each bus name to the address to open."""
+    """A running `spinal sim serve`; `addresses` maps each bus name to the address to open. With `cpus`
+    it runs on those CPUs only (`affinity` says whether the OS granted them)."""
 
-    def __init__(self, config: Path, *, seed: int | None = None, timeout_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        config: Path,
+        *,
+        seed: int | None = None,
+        timeout_s: float = 30.0,
+        cpus: tuple[int, ...] | None = None,
+    ) -> None:
         cmd = [sys.executable, "-m", "spinal", "sim", "serve", "--config", str(config), "--pty"]
         if seed is not None:
             cmd += ["--seed", str(seed)]
-        self.proc = subprocess.Popen(
-            cmd,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        self.proc, self.affinity = start_pinned(
+            cpus,
+            lambda: subprocess.Popen(
+                cmd,
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            ),
         )
         self.announcement = self._first_line(timeout_s)
         self.addresses: dict[str, str] = {

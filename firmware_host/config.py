@@ -68,7 +68,7 @@ PROCESS = Section(
     "process",
     "What the loop's process asks the OS for; each item is reported granted or refused.",
     (
-        Key("cpu_affinity", "int_list", None, doc="CPUs the loop thread may run on"),
+        Key("cpu_affinity", "int_list", None, doc="CPUs the loop thread may run on (keep them for it alone)"),
         Key("sched_fifo_priority", "int", None, lo=1, hi=99, doc="SCHED_FIFO priority of the loop thread"),
         Key("mlockall", "bool", False, doc="lock the process's memory (no page faults in the loop)"),
         Key("gc_freeze", "bool", True, doc="freeze and pause the garbage collector while running"),
@@ -80,6 +80,18 @@ PROCESS = Section(
             hi=1e5,
             unit="µs",
             doc="CPython's GIL switch interval",
+        ),
+        Key(
+            "emulator_cpu_affinity",
+            "int_list",
+            None,
+            doc="CPUs of the emulator process a real-time run starts (none of cpu_affinity's)",
+        ),
+        Key(
+            "control_cpu_affinity",
+            "int_list",
+            None,
+            doc="CPUs of the control channel's process (none of cpu_affinity's)",
         ),
     ),
 )
@@ -310,7 +322,10 @@ def parse_config(raw: dict[str, Any], base_dir: Path, source: Path | None = None
     except ValueError as exc:
         raise ConfigError(f"[loop] {exc}") from None
     process_raw = read_table("process", raw.get("process"), PROCESS.keys, base_dir)
-    process = ProcessConfig(**process_raw)
+    try:
+        process = ProcessConfig(**process_raw)
+    except ValueError as exc:
+        raise ConfigError(f"[process] {exc}") from None
 
     buses = _buses(raw.get("bus"), base_dir)
     for table, inc_dir in extra_buses:

@@ -1,5 +1,9 @@
 """Process setup for the real-time loop: CPU affinity, SCHED_FIFO, mlockall, and a GC pause.
 
+The loop thread, the emulator process and the control process can each be kept to CPUs of their
+own (`cpu_affinity`, `emulator_cpu_affinity`, `control_cpu_affinity`); a child process is started
+with its CPUs (`start_pinned`), so not even its first thread runs on the loop's.
+
 Every request is best effort: an unprivileged run (a laptop, CI, a container without
 ``CAP_SYS_NICE`` / ``CAP_IPC_LOCK``) must still start, so refusals are reported with the OS's own
 error text, never raised. The daemon logs ``ProcessReport.describe()`` at start-up.
@@ -13,10 +17,10 @@ import gc
 import logging
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 __all__ = [
     "ProcessConfig",
@@ -24,6 +28,7 @@ __all__ = [
     "SetupItem",
     "apply_process_setup",
     "gc_paused",
+    "start_pinned",
 ]
 
 log = logging.getLogger(__name__)
@@ -33,6 +38,7 @@ MCL_CURRENT = 1
 MCL_FUTURE = 2
 
 Status = Literal["granted", "refused", "not requested"]
+MAX_CPU = 8191  # the kernel's largest NR_CPUS; os.sched_setaffinity refuses CPUs past the machine's
 
 
 @dataclass(frozen=True)
@@ -46,6 +52,34 @@ class ProcessConfig:
     # CPython hands the GIL to a waiting thread only every switch interval (5 ms by default): a
     # loop thread woken while another thread runs Python would wait that long for its deadline.
     gil_switch_interval_us: float | None = None
+    emulator_cpu_affinity: tuple[int, ...] | None = None
+    control_cpu_affinity: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        """Each CPU list non-empty, no CPU twice, and none of the loop's CPUs given to another process."""
+        named = {
+            "cpu_affinity": self.cpu_affinity,
+            "emulator_cpu_affinity": self.emulator_cpu_affinity,
+            "control_cpu_affinity": self.control_cpu_affinity,
+        }
+        for key, cpus in named.items():
+            if cpus is None:
+                continue
+            if not cpus:
+                raise ValueError(f"{key} = []: list at least one CPU, or leave the key out")
+            bad = [c for c in cpus if not 0 <= c <= MAX_CPU]
+            if bad:
+                raise ValueError(f"{key} = {list(cpus)}: CPU {bad[0]} is not a CPU number (0 to {MAX_CPU})")
+            if len(set(cpus)) != len(cpus):
+                raise ValueError(f"{key} = {list(cpus)}: a CPU is listed twice")
+        loop = set(self.cpu_affinity or ())
+        for key in ("emulator_cpu_affinity", "control_cpu_affinity"):
+            shared = sorted(loop & set(named[key] or ()))
+            if shared:
+                raise ValueError(
+                    f"{key} = {list(named[key] or ())} shares CPU {shared[0]} with cpu_affinity = "
+                    f"{list(self.cpu_affinity or ())}: the loop's CPUs are its own"
+                )
 
 
 @dataclass(frozen=True)
@@ -69,6 +103,9 @@ class ProcessReport:
     mlockall: SetupItem = field(default_factory=SetupItem)
     gc_freeze: bool = False
     gil_switch_interval: SetupItem = field(default_factory=SetupItem)
+    # Filled in by whoever started those processes (`start_pinned` says what each was granted).
+    emulator_cpu_affinity: SetupItem = field(default_factory=SetupItem)
+    control_cpu_affinity: SetupItem = field(default_factory=SetupItem)
 
     @property
     def all_granted(self) -> bool:
@@ -80,14 +117,18 @@ class ProcessReport:
         return asdict(self)
 
     def describe(self) -> str:
-        """One line for the start-up log."""
-        return (
+        """One line for the start-up log (the other processes' CPUs only where they were asked for)."""
+        line = (
             f"affinity: {self.cpu_affinity.describe()}; "
             f"sched_fifo: {self.sched_fifo.describe()}; "
             f"mlockall: {self.mlockall.describe()}; "
             f"gc_freeze: {'on' if self.gc_freeze else 'off'}; "
             f"GIL switch interval: {self.gil_switch_interval.describe()}"
         )
+        for name, item in (("emulator", self.emulator_cpu_affinity), ("control", self.control_cpu_affinity)):
+            if item.status != "not requested":
+                line += f"; {name} affinity: {item.describe()}"
+        return line
 
 
 def _os_error_text(exc: BaseException) -> str:
@@ -105,6 +146,26 @@ def _set_affinity(cpus: tuple[int, ...]) -> SetupItem:
     except (OSError, ValueError, OverflowError) as exc:
         return SetupItem("refused", _os_error_text(exc))
     return SetupItem("granted", ",".join(str(c) for c in granted))
+
+
+P = TypeVar("P")
+
+
+def start_pinned(cpus: tuple[int, ...] | None, start: Callable[[], P]) -> tuple[P, SetupItem]:
+    """Call `start` (which starts a process) with the calling thread kept to `cpus`, then give the thread
+    its CPUs back. A child inherits the mask of the thread that forked it, so the new process runs on
+    `cpus` from its first instruction: pinning it after it started would race its first threads."""
+    if cpus is None:
+        return start(), SetupItem()
+    if not hasattr(os, "sched_setaffinity"):
+        return start(), SetupItem("refused", "sched_setaffinity not supported on this platform")
+    before = os.sched_getaffinity(0)
+    granted = _set_affinity(tuple(cpus))
+    try:
+        return start(), granted
+    finally:
+        if granted.status == "granted":
+            os.sched_setaffinity(0, before)
 
 
 def _set_fifo(priority: int) -> SetupItem:

@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -165,7 +166,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             if emulated and args.emulator == "process":
                 from spinal.device_sim.process import EmulatorProcess
 
-                emulator_proc = EmulatorProcess(Path(args.config), seed=args.seed)
+                emulator_proc = EmulatorProcess(
+                    Path(args.config), seed=args.seed, cpus=config.process.emulator_cpu_affinity
+                )
                 config = config.with_bus_addresses(
                     {b: a for b, a in emulator_proc.addresses.items() if b in {x.name for x in config.buses}}
                 )
@@ -196,6 +199,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         summary = run()
         add_measured_load(summary, config)
+        _add_child_affinity(summary, daemon, emulator_proc, control)
     finally:
         if control is not None:
             control.stop()
@@ -219,6 +223,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         print(format_summary(summary))
     return run_exit_code(summary)
+
+
+def _add_child_affinity(summary: dict[str, Any], daemon: Any, *children: Any) -> None:
+    """The emulator's and control process's CPUs in the summary's process line, beside the loop's."""
+    from dataclasses import replace
+
+    report = daemon.process_report
+    if report is None:
+        return
+    for name, child in zip(("emulator_cpu_affinity", "control_cpu_affinity"), children, strict=True):
+        if child is not None:
+            report = replace(report, **{name: child.affinity})
+    summary["process"], summary["process_described"] = report.as_dict(), report.describe()
 
 
 def cmd_sim_serve(args: argparse.Namespace) -> int:
@@ -662,9 +679,14 @@ def build_parser() -> argparse.ArgumentParser:
         "report per node: heartbeat and encoder rates measured against the config's, axis state and "
         "errors, firmware; per bus: the load measured. Nothing is armed and no setpoint is sent. "
         "exit status: 0 every board answered as configured; 1 a board is silent, slow or in error; "
-        "2 refused (config or bus).",
+        "2 refused (config or bus). With --host: this machine's real-time set-up instead (kernel, "
+        "isolated CPUs, governors, SCHED_FIFO and memory-lock limits, the CPUs CONFIG would use), "
+        "each ok or warn with its fix; exit status 0 even with warnings.",
     )
-    doctor.add_argument("config", help="TOML config, e.g. configs/finger.toml")
+    doctor.add_argument("config", nargs="?", help="TOML config, e.g. configs/finger.toml")
+    doctor.add_argument(
+        "--host", action="store_true", help="check this machine's real-time set-up (CONFIG optional)"
+    )
     doctor.add_argument("--listen", type=float, default=1.0, metavar="S", help="seconds to listen per bus")
     doctor.add_argument(
         "--can", action="append", metavar="[BUS=]ADDRESS", help="override a bus address (repeatable)"

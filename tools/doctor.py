@@ -278,6 +278,13 @@ def run_doctor(args: argparse.Namespace) -> int:
     """The CLI entry: exit 0 all well, 1 problems found, 2 refused (config or bus)."""
     from spinal.tools.cli import _parse_can_overrides
 
+    if args.host:
+        from spinal.tools.host_check import run_host_check
+
+        return run_host_check(args)
+    if not args.config:
+        print("spinal doctor: give a CONFIG (the boards to check), or --host (this machine)", file=sys.stderr)
+        return EXIT_REFUSED
     emulator = None
     try:
         if not args.listen > 0 or args.listen > 600:

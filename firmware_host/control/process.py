@@ -44,6 +44,7 @@ from spinal.firmware_host.control.protocol import Address, read_token
 from spinal.firmware_host.control.server import DEFAULT_LIMITS, ServerLimits
 from spinal.firmware_host.control.service import ControlService
 from spinal.firmware_host.policy_store import PolicyStore, StoreError
+from spinal.rt.process import SetupItem, start_pinned
 
 log = logging.getLogger(__name__)
 
@@ -254,7 +255,12 @@ class ControlProcess:
     """The daemon's side of the control channel: the control process, and the bridge to the handle."""
 
     def __init__(
-        self, config: DaemonConfig, process: subprocess.Popen[bytes], link: Link, where: dict[str, Any]
+        self,
+        config: DaemonConfig,
+        process: subprocess.Popen[bytes],
+        link: Link,
+        where: dict[str, Any],
+        affinity: SetupItem | None = None,
     ):
         self.config = config
         self._process = process
@@ -263,6 +269,7 @@ class ControlProcess:
         tcp = where.get("tcp")
         self.tcp_address: tuple[str, int] | None = (str(tcp[0]), int(tcp[1])) if tcp else None
         self.unix_path: Path | None = Path(where["unix"]) if where.get("unix") else None
+        self.affinity = affinity or SetupItem()  # what `start` got for [process] control_cpu_affinity
 
     @classmethod
     def start(
@@ -277,10 +284,13 @@ class ControlProcess:
             raise ControlError("the control channel needs a [store] dir to keep uploaded policies in")
         ours, theirs = socket.socketpair()
         try:
-            process = subprocess.Popen(
-                [sys.executable, "-m", "spinal.firmware_host.control", "--fd", str(theirs.fileno())],
-                stdin=subprocess.PIPE,
-                pass_fds=(theirs.fileno(),),
+            process, affinity = start_pinned(
+                config.process.control_cpu_affinity,
+                lambda: subprocess.Popen(
+                    [sys.executable, "-m", "spinal.firmware_host.control", "--fd", str(theirs.fileno())],
+                    stdin=subprocess.PIPE,
+                    pass_fds=(theirs.fileno(),),
+                ),
             )
         finally:
             theirs.close()
@@ -293,7 +303,7 @@ class ControlProcess:
             pass  # it died already: _expect reports how
         link = Link(ours)
         message = _expect(link, process, timeout_s, "ready")
-        return cls(config, process, link, message)
+        return cls(config, process, link, message, affinity)
 
     def attach(self, handle: DaemonHandle, *, timeout_s: float = READY_TIMEOUT_S) -> None:
         """Open the store and start serving requests for `handle` (after its store holds its policies:
