@@ -48,8 +48,8 @@ def test_blocks_that_need_a_board_or_root_are_marked() -> None:
     """A `sh` block is either runnable here or says what it needs; sudo is never in a plain one."""
     for name in PAGES:
         for info, body in blocks(page(name)):
-            if info.startswith("sh"):
-                assert info in ("sh", "sh hardware", "sh root"), (name, info)
+            if info.split(" ")[0] in ("sh", "python"):
+                assert info in ("sh", "sh hardware", "sh root", "python hardware"), (name, info)
                 if info == "sh":
                     assert "sudo" not in body and "/dev/tty" not in body, (name, body)
 

@@ -163,16 +163,18 @@ def test_spinal_run_pins_its_loop_emulator_and_control_process(tmp_path: Path) -
         "sched_fifo_priority = 50\n\n"
         '[store]\ndir = "store"\n\n[control]\nlisten = "127.0.0.1:0"\ntoken_file = "control.token"\n'
     )
+    # Files, not pipes: a run on a loaded machine logs enough to fill a pipe nobody reads while polling.
+    stdout, stderr = (tmp_path / "stdout").open("w+"), (tmp_path / "stderr").open("w+")
     run = subprocess.Popen(
         [sys.executable, "-m", "spinal", "run", str(config), "--duration", "4", "--json"],
         cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stdout=stdout,
+        stderr=stderr,
         text=True,
     )
     loop_masks: list[set[int] | None] = []
     child_masks: dict[str, list[set[int] | None]] = {"emulator": [], "control": []}
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 300  # a loaded machine can take a minute to start a run
     try:
         while run.poll() is None and time.monotonic() < deadline:
             # The loop is the main thread (its thread id is the process id), pinned once the run starts.
@@ -190,12 +192,15 @@ def test_spinal_run_pins_its_loop_emulator_and_control_process(tmp_path: Path) -
             if loop_masks[-1] == {loop} and all(child_masks.values()):
                 break
             time.sleep(0.05)
-        out, err = run.communicate(timeout=60)
+        run.wait(timeout=300)
     finally:
         if run.poll() is None:
             run.kill()
             run.wait()
-    assert run.returncode in (0, 3), err  # 3: SAFE on a stall of this shared machine, no matter here
+    out, err = (tmp_path / "stdout").read_text(), (tmp_path / "stderr").read_text()
+    stdout.close()
+    stderr.close()
+    assert run.returncode in (0, 3), err[-3000:]  # 3: SAFE on a stall of this shared machine, no matter here
     assert {loop} in loop_masks, f"the loop thread never ran on CPU {loop} alone: {loop_masks[-5:]}"
     for kind, masks in child_masks.items():
         seen = [m for m in masks if m is not None]

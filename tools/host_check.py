@@ -34,7 +34,6 @@ CAP_SYS_NICE = 23
 DEFAULT_FIFO_PRIORITY = 50  # what the shipped configs ask for
 DEFAULT_SPIN_MARGIN_US = 200.0  # [loop] spin_margin_us's default
 MAX_LATENCY_TIMER_MS = 1
-_ISOLCPUS_FLAGS = {"nohz", "domain", "managed_irq"}
 _LIMITS = {"Max realtime priority": "rtprio", "Max locked memory": "memlock"}
 LIMITS_CONF = "/etc/security/limits.d/99-realtime.conf"
 
@@ -129,12 +128,8 @@ def cmdline_value(cmdline: str | None, key: str) -> str | None:
 
 
 def parse_isolcpus(cmdline: str | None) -> frozenset[int]:
-    """The CPUs of `isolcpus=[flags,]LIST` (flags nohz, domain, managed_irq are skipped)."""
-    value = cmdline_value(cmdline, "isolcpus")
-    if value is None:
-        return frozenset()
-    items = [i for i in value.split(",") if i not in _ISOLCPUS_FLAGS]
-    return parse_cpu_list(",".join(items))
+    """The CPUs of `isolcpus=[flags,]LIST`: its flags (nohz, domain, managed_irq) are no CPU items."""
+    return parse_cpu_list(cmdline_value(cmdline, "isolcpus"))
 
 
 def preempt_model(
