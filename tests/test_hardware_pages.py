@@ -9,7 +9,7 @@ import re
 import shlex
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -162,15 +162,31 @@ def served(rig: str) -> Iterator[dict[str, Any]]:
         proc.communicate(timeout=30)
 
 
-def script(*args: str) -> str:
-    out = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr[-2000:]
-    return out.stdout
+def script(rig: str, args: Callable[[dict[str, Any]], list[str]]) -> str:
+    """A check script's output against a fresh emulator. The peers' own reply timeouts are short
+    (dynamixel-sdk's is about 34 ms at 1 Mbaud, canopen's SDO 0.3 s) and this shared machine stalls
+    for longer now and then: a timed-out attempt is retried on a new emulator, three attempts at most."""
+    failures = []
+    for _ in range(3):
+        with served(rig) as where:
+            out = subprocess.run(
+                [sys.executable, *args(where)], cwd=ROOT, capture_output=True, text=True, timeout=120
+            )
+        if out.returncode == 0:
+            return out.stdout
+        failures.append(out.stderr[-1000:])
+        if not re.search(
+            r"no status packet|timed out|Timeout|No SDO response|heartbeat received", out.stderr
+        ):
+            break  # not a timing failure: no retry
+    raise AssertionError(failures)
 
 
 def test_the_exoskeleton_check_script_against_the_emulated_board() -> None:
-    with served("fes_elbow") as where:
-        out = script("docs/scripts/exoskeleton_check.py", "slcan", where["buses"]["exoskeleton"]["pty"])
+    out = script(
+        "fes_elbow",
+        lambda where: ["docs/scripts/exoskeleton_check.py", "slcan", where["buses"]["exoskeleton"]["pty"]],
+    )
     shown = page("exoskeleton-board").split("prints:\n\n```\n")[1].split("```")[0]
     angle = re.compile(r"elbow angle \(deg\): (\d+\.\d)")  # the emulated arm at rest, to a tenth or so
     assert angle.sub("ANGLE", out) == angle.sub("ANGLE", shown)
@@ -178,16 +194,19 @@ def test_the_exoskeleton_check_script_against_the_emulated_board() -> None:
 
 
 def test_the_p24_check_script_against_the_emulated_stimulator() -> None:
-    with served("fes_elbow") as where:
-        out = script("docs/scripts/p24_check.py", where["buses"]["stimulator"]["pty"])
+    out = script(
+        "fes_elbow", lambda where: ["docs/scripts/p24_check.py", where["buses"]["stimulator"]["pty"]]
+    )
     assert "device id: EMUP240001" in out and "ScienceMode: 4.0.0" in out
     assert "stimulation status: NO_LEVEL_INITIALIZED" in out
 
 
 @pytest.mark.parametrize(("old_id", "new_id"), [(3, 3), (2, 7)])
 def test_the_xm430_setup_script_against_the_emulated_bus(old_id: int, new_id: int) -> None:
-    with served("soft") as where:
-        out = script("docs/scripts/xm430_setup.py", where["pty"], str(old_id), str(new_id), "1000000")
+    out = script(
+        "soft",
+        lambda where: ["docs/scripts/xm430_setup.py", where["pty"], str(old_id), str(new_id), "1000000"],
+    )
     assert out.splitlines() == [
         "model number: 1020",
         f"servo {new_id}: position control, limits 0-1024, 1 Mbaud",

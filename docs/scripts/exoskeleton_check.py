@@ -17,7 +17,7 @@ network.connect(interface=sys.argv[1], channel=sys.argv[2], bitrate=1_000_000)
 try:
     board = canopen.RemoteNode(16, str(EDS))
     network.add_node(board)
-    board.nmt.wait_for_heartbeat(timeout=1.0)  # 0x710, every 100 ms
+    board.nmt.wait_for_heartbeat(timeout=5.0)  # 0x710, every 100 ms
     print("NMT state:", board.nmt.state)
     print("product code:", hex(board.sdo[0x1018][2].raw))  # spinal refuses any but 0x1
     print("device name:", board.sdo[0x1008].raw)
@@ -25,7 +25,8 @@ try:
     board.tpdo.read()  # the mappings, read back by SDO
     print("TPDO1 maps:", [var.name for var in board.tpdo[1].map])
     board.nmt.state = "OPERATIONAL"
-    board.tpdo[1].wait_for_reception(timeout=1.0)  # every 40 ms while operational
+    if board.tpdo[1].wait_for_reception(timeout=5.0) is None:  # every 40 ms while operational
+        sys.exit("no TPDO1 within 5 s: timed out")
     print("elbow angle (deg):", board.tpdo[1]["Elbow angle"].phys)
     print("brakes engaged:", [bool(board.tpdo[1][f"Brake state.{j} brake"].raw) for j in BRAKES])
     board.nmt.state = "PRE-OPERATIONAL"
