@@ -38,7 +38,6 @@ MCL_CURRENT = 1
 MCL_FUTURE = 2
 
 Status = Literal["granted", "refused", "not requested"]
-MAX_CPU = 8191  # the kernel's largest NR_CPUS; os.sched_setaffinity refuses CPUs past the machine's
 
 
 @dataclass(frozen=True)
@@ -67,9 +66,10 @@ class ProcessConfig:
                 continue
             if not cpus:
                 raise ValueError(f"{key} = []: list at least one CPU, or leave the key out")
-            bad = [c for c in cpus if not 0 <= c <= MAX_CPU]
+            bad = [c for c in cpus if c < 0]
             if bad:
-                raise ValueError(f"{key} = {list(cpus)}: CPU {bad[0]} is not a CPU number (0 to {MAX_CPU})")
+                # A CPU this machine lacks is the OS's to refuse at start (reported, as every item is).
+                raise ValueError(f"{key} = {list(cpus)}: CPU {bad[0]} is not a CPU number (0 or more)")
             if len(set(cpus)) != len(cpus):
                 raise ValueError(f"{key} = {list(cpus)}: a CPU is listed twice")
         loop = set(self.cpu_affinity or ())

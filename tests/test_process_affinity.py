@@ -45,7 +45,7 @@ def fes_with(process: dict[str, object]) -> None:
         ({"cpu_affinity": []}, "[process] cpu_affinity = []: list at least one CPU, or leave the key out"),
         (
             {"emulator_cpu_affinity": [-1]},
-            "[process] emulator_cpu_affinity = [-1]: CPU -1 is not a CPU number (0 to 8191)",
+            "[process] emulator_cpu_affinity = [-1]: CPU -1 is not a CPU number (0 or more)",
         ),
         ({"control_cpu_affinity": [0, 0]}, "[process] control_cpu_affinity = [0, 0]: a CPU is listed twice"),
         (
