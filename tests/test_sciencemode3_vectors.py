@@ -1,9 +1,10 @@
 """What docs/fes-stimulator.md says about the RehaMove3 (ScienceMode 3), pinned to Hasomed's own bytes.
 
-`tests/vectors/sciencemode3/captured.txt` is the output of `capture.sh` beside it: programs linked
-against Hasomed's ScienceMode 3 library (smpt_rm3 V3.2.4, the RehaMove3's, from
-github.com/ScienceMode/ScienceMode3) and the ScienceMode 4 library's sources, writing each request to a
-pty and building each acknowledgement as the device side does. Every request spinal sends is byte for
+`tests/vectors/sciencemode3/captured.txt` holds bytes captured once from programs linked against
+Hasomed's ScienceMode 3 library (smpt_rm3 V3.2.4, the RehaMove3's, from
+github.com/ScienceMode/ScienceMode3) and the ScienceMode 4 library's sources: each request written to a
+pty by the libraries' `smpt_send_*` calls, each acknowledgement built by their `smpt_build_*` calls as
+the device side does (the programs link Hasomed's code, so they are not kept here). Every request spinal sends is byte for
 byte the ScienceMode 3 library's; the RehaMove3's Ll_Channel_Config_Ack is a byte shorter than the
 P24's, and ScienceMode 3 has no Get_Extended_Version: so spinal does not drive a RehaMove3 today.
 """
