@@ -41,6 +41,7 @@ from spinal.policies.base import Policy
 from spinal.rt.clock import Clock, MonotonicClock, SimClock
 from spinal.rt.process import ProcessReport, apply_process_setup, gc_paused
 from spinal.rt.scheduler import Phase, Scheduler, TickInfo
+from spinal.rt.telemetry import WriteFailure
 
 log = logging.getLogger(__name__)
 
@@ -162,6 +163,7 @@ class Daemon:
             loaded[spec.name] = chosen
         loop_priority = None if options.lockstep else config.process.sched_fifo_priority
         self.recorder = CanRecorder(options.can_log, loop_priority) if options.can_log else None
+        self.can_log: dict[str, Any] | None = None  # what the CAN log holds and lost, once closed
         self.can_ports: dict[str, CanPort] = {}
         self.serial_ports: dict[str, SerialPort] = {}
         try:
@@ -501,9 +503,14 @@ class Daemon:
     @staticmethod
     def _save_stats(telemetry: Path, stats: dict[str, Any], summary: dict[str, Any]) -> None:
         """The loop's histograms and the summary beside the log (kept out of it: they are not
-        deterministic, the log is)."""
+        deterministic, the log is); a disk that refuses it is reported in the summary."""
         path = telemetry.with_name(telemetry.name + ".stats.json")
-        path.write_text(json.dumps({"summary": summary, "histograms": stats}, indent=1))
+        try:
+            path.write_text(json.dumps({"summary": summary, "histograms": stats}, indent=1))
+        except OSError as exc:
+            failure = WriteFailure.of(path, exc)
+            log.error("stats: writing %s failed (%s)", path, failure.error)
+            summary["write_failures"].append({"record": "stats", "file": str(path), "error": failure.error})
 
     def _close_ports(self) -> None:
         self._done.set()
@@ -511,6 +518,7 @@ class Daemon:
             port.close()
         if self.recorder is not None:
             self.recorder.close()
+            self.can_log = self.recorder.report()
             self.recorder = None
 
     def telemetry(self, rig: str | None = None) -> tuple[dict[str, Any], Any]:
@@ -540,4 +548,31 @@ class Daemon:
             },
             "process": self.process_report.as_dict() if self.process_report else None,
             "process_described": self.process_report.describe() if self.process_report else None,
+            "can_log": self.can_log,
+            "write_failures": self._write_failures(rigs),
         }
+
+    def _write_failures(self, rigs: dict[str, Any]) -> list[dict[str, Any]]:
+        """Every record the disk stopped taking (disk full, a file-size limit): which, why, what was lost."""
+        out = [
+            {
+                "record": "telemetry",
+                "rig": name,
+                "file": t["path"],
+                "error": t["error"],
+                "rows_not_written": t["not_written"],
+            }
+            for name, r in rigs.items()
+            if (t := r["telemetry"])["error"]
+        ]
+        log_ = self.can_log
+        if log_ is not None and log_["error"]:
+            out.append(
+                {
+                    "record": "CAN log",
+                    "file": log_["path"],
+                    "error": log_["error"],
+                    "frames_not_written": log_["not_written"],
+                }
+            )
+        return out

@@ -308,5 +308,7 @@ class RigRun:
                 "path": str(self.ring.path) if self.ring.path else None,
                 "rows": self.ring.rows_written,
                 "dropped": self.ring.dropped,
+                "not_written": self.ring.rows_not_written,  # after a write failed (disk full)
+                "error": self.ring.failure.error if self.ring.failure else None,
             },
         }

@@ -32,10 +32,16 @@ on the slot, and it does not depend on numpy holding the GIL during the copy (it
 Overflow policy: ``"drop"`` (real time) never blocks the loop; rows lapped by the producer are lost
 and counted. ``"flush"`` (lockstep) makes ``claim()`` write pending rows itself, on the caller's
 thread, when the ring is full, so no row is ever lost and output does not depend on thread timing.
+
+A write that fails (disk full, file-size limit, I/O error) never reaches the loop: the file keeps the
+rows written before it (its last row may be cut, which readers ignore), every later row is counted in
+``rows_not_written`` instead of written, and ``failure`` says which file, what failed and what was
+lost. The file is written unbuffered, so the digest and the counts are those of the bytes on disk.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import logging
@@ -43,6 +49,7 @@ import os
 import struct
 import threading
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Literal
 
@@ -58,6 +65,7 @@ __all__ = [
     "FORMAT_VERSION",
     "MAGIC",
     "TelemetryRing",
+    "WriteFailure",
     "encode_header",
     "parse_telemetry",
     "read_telemetry",
@@ -83,6 +91,19 @@ _STRUCT_CODES = {
     "<f8": "d",
     "|b1": "?",
 }
+
+
+@dataclass(frozen=True)
+class WriteFailure:
+    """A record file the disk stopped taking: which, and what the system said (with its errno name)."""
+
+    path: str
+    error: str
+
+    @staticmethod
+    def of(path: Path | str, exc: OSError) -> WriteFailure:
+        name = errno.errorcode.get(exc.errno or 0, "")
+        return WriteFailure(str(path), f"{exc.strerror or exc}" + (f" ({name})" if name else ""))
 
 
 def _to_plain(obj: Any) -> Any:
@@ -203,10 +224,13 @@ class TelemetryRing:
         self._dropped = 0
         self._rows_written = 0
 
+        self._rows_not_written = 0
+        self._bytes_written = 0
+
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._error: BaseException | None = None
+        self._failure: WriteFailure | None = None
         self._digest: str | None = None
         self._memory: bytes | None = None
         self._sha = hashlib.sha256()
@@ -216,8 +240,15 @@ class TelemetryRing:
             self._fh = io.BytesIO()
         else:
             fd, self._hold = open_output(self._path)  # refused before truncating another run's log
-            self._fh = os.fdopen(fd, "wb")
-        self._write_bytes(header_bytes)
+            self._fh = os.fdopen(fd, "wb", buffering=0)
+        self._header_written = False
+        if not self._write_bytes(header_bytes):  # a disk that is full before the run refuses the run
+            self._fh.close()
+            if self._hold is not None:
+                self._hold.release()
+            why = self._failure.error if self._failure else "?"
+            raise OSError(f"telemetry file {self._path}: cannot write its header ({why})")
+        self._header_written = True
 
     # -- producer side (the loop) -------------------------------------------------------------
 
@@ -273,16 +304,34 @@ class TelemetryRing:
     def _writer_loop(self, loop_priority: int | None) -> None:
         below_the_loop(loop_priority)
         while not self._stop.wait(self._interval):
-            try:
-                self._drain()
-            except OSError as exc:
-                log.exception("telemetry writer stopped")
-                self._error = exc
-                return
+            self._drain()
 
-    def _write_bytes(self, data: bytes | memoryview) -> None:
-        self._fh.write(data)
-        self._sha.update(data)
+    def _write_bytes(self, data: bytes | memoryview) -> bool:
+        """Write all of `data`, or as much as the disk takes; False (and `failure` set) if it stopped."""
+        if self._failure is not None:
+            return False
+        view = memoryview(data).cast("B")
+        done = 0
+        try:
+            while done < len(view):
+                done += self._fh.write(view[done:]) or 0  # an unbuffered write may take a part
+        except OSError as exc:
+            self._fail(exc)
+        finally:
+            if done:
+                self._sha.update(view[:done])
+                self._bytes_written += done
+        return self._failure is None
+
+    def _fail(self, exc: OSError) -> None:
+        self._failure = WriteFailure.of(self._path or "<memory>", exc)
+        if not self._header_written:
+            return  # the constructor refuses the run, and says why
+        log.error(
+            "telemetry: writing %s failed (%s); the run goes on, its later rows are counted, not written",
+            self._failure.path,
+            self._failure.error,
+        )
 
     def _drain(self) -> None:
         """Write the committed rows ``[tail, head)`` proven intact; count the others as dropped."""
@@ -297,6 +346,10 @@ class TelemetryRing:
                 self._dropped += n - cap
                 tail = head - cap
                 n = cap
+            if self._failure is not None:  # the disk stopped taking rows: count them, copy nothing
+                self._rows_not_written += n
+                self._tail = head
+                return
             start = tail % cap
             first = min(n, cap - start)
             scratch = self._scratch
@@ -310,12 +363,18 @@ class TelemetryRing:
                     skip = min(valid_from, head) - tail
                     self._dropped += skip
             if skip < n:
-                self._write_bytes(memoryview(scratch[skip:n].view(np.uint8)))
-                self._rows_written += n - skip
+                before = self._bytes_written
+                if self._write_bytes(memoryview(scratch[skip:n].view(np.uint8))):
+                    self._rows_written += n - skip
+                else:  # whole rows that reached the file count as written; a cut last row does not
+                    whole = (self._bytes_written - before) // self._dtype.itemsize
+                    self._rows_written += whole
+                    self._rows_not_written += n - skip - whole
             self._tail = head
 
     def close(self) -> str:
-        """Stop the writer, write what is left, fsync, and return the file's SHA-256 hex digest."""
+        """Stop the writer, write what is left, fsync, and return the SHA-256 hex digest of what the
+        file holds (a failed write is in `failure`, never raised)."""
         if self._digest is not None:
             return self._digest
         self._stop.set()
@@ -323,18 +382,18 @@ class TelemetryRing:
             self._thread.join()
         try:
             self._drain()
-            self._fh.flush()
             if isinstance(self._fh, io.BytesIO):
                 self._memory = self._fh.getvalue()
-            else:
-                os.fsync(self._fh.fileno())
+            elif self._failure is None:
+                try:
+                    os.fsync(self._fh.fileno())
+                except OSError as exc:  # written, but the disk may not hold it: said, not raised
+                    self._fail(exc)
         finally:
-            self._fh.close()
+            self._fh.close()  # unbuffered: nothing is left to write that could fail here
             if self._hold is not None:
                 self._hold.release()
         self._digest = self._sha.hexdigest()
-        if self._error is not None:
-            raise RuntimeError("telemetry writer failed; file is incomplete") from self._error
         return self._digest
 
     def __enter__(self) -> TelemetryRing:
@@ -374,6 +433,16 @@ class TelemetryRing:
     def rows_written(self) -> int:
         """Rows written to the file so far."""
         return self._rows_written
+
+    @property
+    def rows_not_written(self) -> int:
+        """Rows committed after a write failed (disk full): counted, not in the file; exact after close()."""
+        return self._rows_not_written
+
+    @property
+    def failure(self) -> WriteFailure | None:
+        """The write that failed (file, error, bytes the file holds), or None while the disk took all."""
+        return self._failure
 
     @property
     def dropped(self) -> int:

@@ -69,6 +69,7 @@ EXIT_SAFE = 3
 EXIT_ARMING_TIMEOUT = 4
 EXIT_ESTOP = 5
 EXIT_BUS_LOST = 6
+EXIT_RECORD_LOST = 7  # the run was clean, but a record file (telemetry, CAN log, stats, plot) is incomplete
 EXIT_INTERRUPTED = 130  # the shell's 128 + SIGINT, for Ctrl-C before a run has started
 
 
@@ -83,6 +84,8 @@ def run_exit_code(summary: dict) -> int:
         return EXIT_ARMING_TIMEOUT
     if any(t["to"] == "SAFE" for r in rigs for t in r["safety_transitions"]):
         return EXIT_SAFE
+    if summary.get("write_failures"):
+        return EXIT_RECORD_LOST
     return EXIT_OK
 
 
@@ -211,7 +214,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             out = Path(args.plot)
             if len(summary["rigs"]) > 1:
                 out = out.with_name(f"{out.stem}.{name}{out.suffix}")
-            plot_run(Path(path), out)
+            try:
+                plot_run(Path(path), out)
+            except OSError as exc:  # a full disk: said in the summary, like the records it could not hold
+                summary["write_failures"].append(
+                    {"record": "plot", "file": str(out), "error": exc.strerror or str(exc)}
+                )
+                continue
             plots.append(str(out))
         summary["plot"] = plots
     if args.json:
@@ -471,9 +480,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Load CONFIG, arm every rig, run its policy under its safety supervisor, return "
         "every rig to its safe command and print a summary. In real time an emulated rig runs in its own "
         "process (`spinal sim serve`) behind USB-adapter ptys, as a bench would.",
-        epilog="exit status: 0 clean run; 2 refused to start (config, policy or bus); 3 a rig latched SAFE; "
-        "4 arming timed out; 5 e-stop; 6 a bus was lost; 1 an internal error. When several apply, the "
-        "highest in this order wins: bus lost, e-stop, arming timeout, SAFE.",
+        epilog="exit status: 0 clean run; 2 refused to start (config, policy, bus, or no room for the "
+        "telemetry); 3 a rig latched SAFE; 4 arming timed out; 5 e-stop; 6 a bus was lost; 7 a record "
+        "(telemetry, CAN log, stats or plot) could not be written in full, e.g. the disk filled: the run "
+        "itself went on untouched and the summary's write_failures names each file and what it lost; "
+        "1 an internal error. When several apply, the first in this order wins: bus lost, e-stop, "
+        "arming timeout, SAFE, record lost.",
     )
     run.add_argument("config", help="TOML config, e.g. configs/finger.toml")
     run.add_argument(

@@ -66,6 +66,15 @@ def _rig_lines(name: str, r: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _failure_line(f: dict[str, Any]) -> str:
+    lost = ""
+    if "rows_not_written" in f:
+        lost = f"{f['rows_not_written']} rows not written, "
+    elif "frames_not_written" in f:
+        lost = f"{f['frames_not_written']} frames not written, "
+    return f"  NOT WRITTEN    {f['record']} {f['file']}: {lost}{f['error']}"
+
+
 def format_summary(s: dict[str, Any]) -> str:
     lines = [
         f"spinal run ({s['mode']}): {s['ticks']} ticks, {s['missed_deadlines']} missed deadlines "
@@ -100,6 +109,11 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append("  router         " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in router.items()))
     if s.get("process"):
         lines.append(f"  process        {s['process_described']}")
+    log = s.get("can_log")
+    if log:
+        lines.append(f"  CAN log        {log['frames']} frames written to {log['path']}")
     for plot in s.get("plot") or []:
         lines.append(f"  plot           {plot}")
+    for f in s.get("write_failures") or []:
+        lines.append(_failure_line(f))
     return "\n".join(lines)

@@ -7,6 +7,7 @@ only in this string. Recording uses python-can's own writers (candump `.log` and
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import logging
 import os
@@ -24,6 +25,7 @@ from spinal.firmware_host.transports.frames import Batch, Frame, from_message, t
 from spinal.firmware_host.transports.slcan_bus import BufferedSlcanBus
 from spinal.rt.exclusive import Hold, InUse, hold_fd, hold_in_process, hold_name, open_output
 from spinal.rt.process import below_the_loop
+from spinal.rt.telemetry import WriteFailure
 
 SLCAN_WRITE_TIMEOUT_S = 0.002  # python-can's own slcan writes (its send, open and close) wait no longer
 
@@ -119,7 +121,12 @@ class CanRecorder:
     """Writes every frame a port sees to a log file from its own thread, so the loop never waits.
 
     Frames carry their real time (or the simulated time, in lockstep) and their direction: what the
-    daemon sent is written as transmitted, what it received as received, as `can.logger` does."""
+    daemon sent is written as transmitted, what it received as received, as `can.logger` does. A
+    write that fails (disk full, file-size limit) stops the log, never the loop: the file keeps the
+    frames before it and every later frame is counted in `frames_not_written`. The thread flushes after
+    each batch it takes off the queue, so the counts are of frames in the file: exact for a candump
+    `.log` (a line a frame: after a failure its whole lines are counted and a cut last one is cut off);
+    in other formats the failed batch counts as not written, though some of it may be in the file."""
 
     def __init__(self, path: Path | str, loop_priority: int | None = None) -> None:
         self.path = Path(path)
@@ -127,8 +134,12 @@ class CanRecorder:
         # Refused before another run's log is truncated; the descriptor stays open (closing it would
         # drop the lock) while can.Logger writes through its own.
         self._lock_fd, self._hold = open_output(self.path)
-        self._writer = can.Logger(str(self.path))
+        self._writer: can.Listener | None = can.Logger(str(self.path))
         self._queue: queue.SimpleQueue[tuple[Frame, float, bool, str] | None] = queue.SimpleQueue()
+        self.frames_written = 0
+        self.frames_not_written = 0
+        self.failure: WriteFailure | None = None
+        self._flushed_at = 0  # the file's size after the last flush that worked
         self._thread = threading.Thread(target=self._drain, name="can-recorder", daemon=True)
         self._thread.start()
 
@@ -137,16 +148,86 @@ class CanRecorder:
 
     def _drain(self) -> None:
         below_the_loop(self._loop_priority)
+        batch = 0
         while (item := self._queue.get()) is not None:
+            writer = self._writer
+            if writer is None:  # the disk stopped taking frames: count them
+                self.frames_not_written += 1
+                continue
             frame, timestamp, is_rx, channel = item
-            self._writer.on_message_received(to_message(frame, timestamp, is_rx=is_rx, channel=channel))
+            batch += 1
+            try:
+                writer.on_message_received(to_message(frame, timestamp, is_rx=is_rx, channel=channel))
+                if self._queue.empty():
+                    batch = self._flush(batch)
+            except OSError as exc:
+                self._stop_writing(exc, batch)
+                batch = 0
+        if self._writer is not None and batch:
+            try:
+                self._flush(batch)
+            except OSError as exc:
+                self._stop_writing(exc, batch)
+
+    def _flush(self, batch: int) -> int:
+        """Put the batch in the file; from here on its frames count as written."""
+        file = getattr(self._writer, "file", None)
+        if file is not None:
+            file.flush()
+            self._flushed_at = os.fstat(self._lock_fd).st_size
+        self.frames_written += batch
+        return 0
+
+    def _stop_writing(self, exc: OSError, batch: int) -> None:
+        self.failure = WriteFailure.of(self.path, exc)
+        log.error(
+            "CAN log: writing %s failed (%s); the run goes on, its later frames are counted, not written",
+            self.path,
+            self.failure.error,
+        )
+        writer, self._writer = self._writer, None
+        with contextlib.suppress(OSError):  # it may still put some of what it held in the file
+            writer.stop()  # type: ignore[union-attr]
+        landed = self._whole_lines_since_flush() if self.path.suffix == ".log" else 0
+        landed = min(landed, batch)
+        self.frames_written += landed
+        self.frames_not_written += batch - landed
+
+    def _whole_lines_since_flush(self) -> int:
+        """Frames of the failed batch in a candump log: its whole lines since the last flush; a cut last
+        line is cut off, so that every reader (python-can's stops at one) reads the log to its end."""
+        try:
+            with self.path.open("rb") as f:
+                f.seek(self._flushed_at)
+                tail = f.read()
+            end = tail.rfind(b"\n") + 1
+            if end < len(tail):
+                os.ftruncate(self._lock_fd, self._flushed_at + end)
+            return tail.count(b"\n")
+        except OSError:
+            return 0
 
     def close(self) -> None:
         self._queue.put(None)
         self._thread.join(timeout=5.0)
-        self._writer.stop()
+        if self._writer is not None:
+            try:
+                self._writer.stop()  # a container format (.blf) writes what it buffered and its end
+            except OSError as exc:
+                self.failure = WriteFailure.of(self.path, exc)
+                log.error("CAN log: closing %s failed (%s): its end is lost", self.path, self.failure.error)
+            self._writer = None
         os.close(self._lock_fd)
         self._hold.release()
+
+    def report(self) -> dict[str, Any]:
+        """What the log holds and what it lost, for the run summary."""
+        return {
+            "path": str(self.path),
+            "frames": self.frames_written,
+            "not_written": self.frames_not_written,
+            "error": self.failure.error if self.failure else None,
+        }
 
 
 class CanPort:
