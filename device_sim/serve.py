@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from spinal.device_sim.faults import FaultError
+from spinal.device_sim.process import watch_parent
 from spinal.device_sim.rigs import Emulator, Endpoints, build_emulator
 from spinal.device_sim.serial_endpoint import PtyEndpoint
 from spinal.firmware_host.config import DaemonConfig
@@ -49,6 +50,7 @@ class ServeOptions:
     rate_hz: float = 1000.0
     duration_s: float | None = None
     seed: int | None = None
+    parent_pid: int | None = None  # end when this process does (the daemon that started the emulator)
     # Like the boards it stands in for, the emulator must not stall: real-time priority just below
     # the daemon's, and a short GIL switch interval for its adapter threads.
     process: ProcessConfig = field(
@@ -189,13 +191,19 @@ def _read_requests(out: queue.SimpleQueue[dict[str, Any]]) -> None:
 def serve(config: DaemonConfig, options: ServeOptions, announce: Callable[[dict[str, Any]], None]) -> int:
     """Serve until stopped; `announce` gets where (the CLI prints it as one JSON line)."""
     options.check()
+    stop = threading.Event()
+    if options.parent_pid is not None:
+        log.info(
+            "ends with its daemon (pid %d): %s",
+            options.parent_pid,
+            watch_parent(options.parent_pid, stop.set),
+        )
     # First, so the adapters' pty threads inherit the real-time priority: a starved adapter lets the
     # pty fill and delays every frame.
     log.info("emulator process setup: %s", apply_process_setup(options.process).describe())
     bench = Bench(config, options)
     requests: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
     threading.Thread(target=_read_requests, args=(requests,), name="requests", daemon=True).start()
-    stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     clock = MonotonicClock(spin_margin_ns=0)  # sleep only: spinning would starve the pty threads

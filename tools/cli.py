@@ -199,6 +199,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         summary = run()
         add_measured_load(summary, config)
+        if emulator_proc is not None:  # an emulator that died under the run says so here, not only in the log
+            summary["emulator"] = {"pid": emulator_proc.pid, "died": emulator_proc.death}
     finally:
         if control is not None:
             control.stop()
@@ -246,7 +248,12 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
         else:
             raise ServeError("name a rig (e.g. finger) or give --config CONFIG")
         options = ServeOptions(
-            can=args.can, pty=args.pty, rate_hz=args.rate, duration_s=args.duration, seed=args.seed
+            can=args.can,
+            pty=args.pty,
+            rate_hz=args.rate,
+            duration_s=args.duration,
+            seed=args.seed,
+            parent_pid=args.parent,
         )
         options.check()
         return serve(config, options, lambda where: print(json.dumps(where), flush=True))
@@ -534,6 +541,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--seed", type=_seed, default=None, help="emulator seed (default: the config's)")
     serve.add_argument("--rate", type=float, default=1000.0, help="emulator tick rate (Hz)")
     serve.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    serve.add_argument(
+        "--parent", type=int, metavar="PID", help="end when process PID ends (the daemon that started it)"
+    )
     serve.set_defaults(func=cmd_sim_serve)
 
     pol = sub.add_parser("policy", help="policy files").add_subparsers(dest="policy_command", required=True)

@@ -109,6 +109,12 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append("  router         " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in router.items()))
     if s.get("process"):
         lines.append(f"  process        {s['process_described']}")
+    died = (s.get("emulator") or {}).get("died")
+    if died:
+        lines.append(
+            f"  EMULATOR DIED  process {died['pid']} {died['how']} {died['after_s']:g} s after it started"
+            + (f": {died['last_words'][-1]}" if died["last_words"] else "")
+        )
     log = s.get("can_log")
     if log:
         lines.append(f"  CAN log        {log['frames']} frames written to {log['path']}")
