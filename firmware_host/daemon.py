@@ -28,7 +28,7 @@ from spinal.firmware_host.policy_loader import (
     load_for_rig,
     rig_trust,
 )
-from spinal.firmware_host.policy_store import PolicyStore
+from spinal.firmware_host.policy_store import PolicyStore, StoreError
 from spinal.firmware_host.rig import BuildContext, RigSpec
 from spinal.firmware_host.rig_run import PolicySlot, RigRun
 from spinal.firmware_host.shadow import ShadowRun
@@ -218,9 +218,9 @@ class Daemon:
         if use_store and store is not None:
             sha = store.active(spec.kind)
             if sha is not None:
-                try:
+                try:  # under the rig's trust rules of today, whatever they were when it was activated
                     loaded = load_for_rig(store.get(sha), spec, base_hz, trust)
-                except PolicyRejected as exc:
+                except (PolicyRejected, StoreError) as exc:  # refused, or its file is not what was stored
                     self.policy_notes[spec.name] = f"the store's active policy {sha[:12]} is refused ({exc})"
                     log.error(
                         "%s: stored active policy %s refused: %s; using the config's file",

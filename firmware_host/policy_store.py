@@ -8,7 +8,9 @@ finger and the FES elbow keeps an active policy and a rollback history for each.
 before (`{active, history, shadow}`, version 1) is read as well, each policy sorted to the kind its
 manifest names, and is written as version 2 at the next change.
 
-Every file that matters is written to a temporary name, fsynced, renamed over the old one and the
+Every blob read is checked against the SHA-256 it is stored under (`read_blob`): a policy file swapped
+for another, valid one is refused naming it, never run under the other's name. Every file that
+matters is written to a temporary name, fsynced, renamed over the old one and the
 directory fsynced, and a blob is always complete before the state names it, so a kill -9 at any
 instant leaves the previous state readable and the previous policy runnable. Partial uploads are
 bounded: `prune_uploads` keeps the newest few and drops those left alone too long.
@@ -16,6 +18,7 @@ bounded: `prune_uploads` keeps the newest few and drops those left alone too lon
 
 from __future__ import annotations
 
+import hashlib
 import re
 import time
 from dataclasses import dataclass, field
@@ -75,15 +78,37 @@ def blob_path(root: Path, sha256: str) -> Path:
     return root / "blobs" / f"{check_sha(sha256)}.spol"
 
 
-def blob_kind(root: Path, sha256: str) -> str:
-    """The rig kind a stored policy's manifest names; StoreError naming the blob if it cannot tell."""
+def read_blob(root: Path, sha256: str) -> bytes:
+    """A stored policy's bytes, checked against the SHA-256 it is stored under: a file swapped for
+    another (valid) one, or damaged, is refused naming it, never loaded as the policy asked for."""
     path = blob_path(root, sha256)
     try:
-        return unpack_bundle(path.read_bytes()).manifest.rig
+        data = path.read_bytes()
     except FileNotFoundError:
         raise StoreError(f"no stored policy {sha256[:12]}…") from None
-    except (OSError, BundleError) as exc:
-        raise StoreError(f"stored policy {path} is damaged: {exc}") from None
+    except OSError as exc:
+        raise StoreError(f"stored policy {path}: cannot read it ({exc.strerror or exc})") from None
+    actual = hashlib.sha256(data).hexdigest()
+    if actual != sha256:
+        try:
+            unpack_bundle(data)
+        except BundleError as exc:  # not a policy file at all: say that, it is the more telling
+            raise StoreError(f"stored policy {path} is damaged: {exc}") from None
+        raise StoreError(
+            f"stored policy {path} is another policy file: it hashes to {actual[:12]}…, not to the "
+            f"{sha256[:12]}… it is stored under: the store is damaged (restore the file, or activate "
+            "another policy)"
+        )
+    return data
+
+
+def blob_kind(root: Path, sha256: str) -> str:
+    """The rig kind a stored policy's manifest names; StoreError naming the blob if it cannot tell."""
+    data = read_blob(root, sha256)
+    try:
+        return unpack_bundle(data).manifest.rig
+    except BundleError as exc:
+        raise StoreError(f"stored policy {blob_path(root, sha256)} is damaged: {exc}") from None
 
 
 # -- reading the state file (read only: `spinal config check` and start-up checks use it too) ------
@@ -225,11 +250,8 @@ class PolicyStore:
             atomic_write(path, data)
 
     def get(self, sha256: str) -> bytes:
-        path = self.blob_path(sha256)
-        try:
-            return path.read_bytes()
-        except FileNotFoundError:
-            raise StoreError(f"no stored policy {sha256[:12]}…") from None
+        """The stored bytes, only if they still hash to `sha256` (StoreError naming the file if not)."""
+        return read_blob(self.root, sha256)
 
     def list(self) -> list[str]:
         return sorted(p.stem for p in self.blobs.glob("*.spol") if _SHA.fullmatch(p.stem))
