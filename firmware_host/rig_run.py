@@ -297,6 +297,7 @@ class RigRun:
             "rate_hz": self.spec.rate_hz,
             "final_state": self.supervisor.state.name,
             "safety_transitions": self.supervisor.summary(t0_ns),
+            "faults_after_shutdown": [f.as_dict(t0_ns) for f in self.supervisor.after_shutdown],
             "arming_timeouts": self.sequencer.arming_timeouts,
             "policy": self.active.loaded.describe(),
             "limits": self.rt.describe_limits(self.limits),

@@ -97,6 +97,7 @@ class Sequencer:
         self.shutdown_tick = tick
         if self.supervisor.state != SafetyState.ESTOP:
             self.supervisor.transition(SafetyState.IDLE, cause, tick, now_ns)
+        self.supervisor.shut_down = True  # on the safe command to the end: nothing latches SAFE now
 
     # -- each rig tick --------------------------------------------------------------------------
 

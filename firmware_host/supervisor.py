@@ -2,6 +2,12 @@
 
 It knows no device: each rig's limiter decides what each state puts on the wire (the finger's floor
 torque, the elbow's brakes). Causes are kept for the run summary, status and the log.
+
+Once the rig is shut down (IDLE on its safe command until it is disarmed, or an e-stop kept to the
+end) nothing latches SAFE any more: a fault then (deadline misses of a loaded machine while the daemon
+winds down, a bus lost as the emulator stops) changes nothing on the wire, so it is logged and kept in
+`after_shutdown`, and the run's final state and exit code stay those of the run. An e-stop still
+latches.
 """
 
 from __future__ import annotations
@@ -42,6 +48,18 @@ class Transition:
         }
 
 
+@dataclass(frozen=True)
+class Unlatched:
+    """A fault that came after shutdown: reported, not latched."""
+
+    tick: int
+    t_ns: int
+    cause: str
+
+    def as_dict(self, t0_ns: int = 0) -> dict[str, Any]:
+        return {"tick": self.tick, "t_s": round((self.t_ns - t0_ns) / 1e9, 6), "cause": self.cause}
+
+
 _ALLOWED: dict[SafetyState, frozenset[SafetyState]] = {
     SafetyState.IDLE: frozenset({SafetyState.ARMING, SafetyState.SAFE, SafetyState.ESTOP}),
     SafetyState.ARMING: frozenset(
@@ -64,6 +82,8 @@ class Supervisor:
         self.state = SafetyState.IDLE
         self.state_int = int(SafetyState.IDLE)
         self.transitions: list[Transition] = []
+        self.shut_down = False  # set by the sequencer at shutdown: from then on no fault latches
+        self.after_shutdown: list[Unlatched] = []
 
     def transition(self, to: SafetyState, cause: str, tick: int, t_ns: int) -> bool:
         """Move to `to` if the state machine allows it; every move is logged with its cause."""
@@ -86,8 +106,17 @@ class Supervisor:
         return True
 
     def fault(self, cause: str, tick: int, t_ns: int) -> bool:
-        """Latch the safe state (an e-stop stays an e-stop)."""
+        """Latch the safe state (an e-stop stays an e-stop); after shutdown, only report the cause."""
         if self.state in (SafetyState.SAFE, SafetyState.ESTOP):
+            return False
+        if self.shut_down:
+            self.after_shutdown.append(Unlatched(tick, t_ns, cause))
+            log.warning(
+                "%safter shutdown, at tick %d (not latched: already on the safe command): %s",
+                f"{self.rig}: " if self.rig else "",
+                tick,
+                cause,
+            )
             return False
         return self.transition(SafetyState.SAFE, cause, tick, t_ns)
 

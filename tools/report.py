@@ -50,6 +50,8 @@ def _rig_lines(name: str, r: dict[str, Any]) -> list[str]:
     lines.append(f"    safety       final state {r['final_state']}; transitions:")
     for t in r["safety_transitions"]:
         lines.append(f"      t={t['t_s']:8.3f} s  {t['from']:>7} -> {t['to']:<7} {t['cause']}")
+    for f in r.get("faults_after_shutdown") or []:
+        lines.append(f"      t={f['t_s']:8.3f} s  after shutdown, not latched: {f['cause']}")
     f = r["frames"]
     faults = {k: v for k, v in f.items() if k not in ("decoded", "total_errors") and v}
     why = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in faults.items())
