@@ -34,6 +34,14 @@ GOAL_SIZE = 4
 PRESENT_SIZE = 12
 
 POSITION_PER_TURN = 4096  # X series: 0.088° a unit
+
+# What each reading can physically be (docs/soft-arm-bus.md, "Readings the daemon believes"): a value
+# outside is no measurement but a broken sensor, and latches SAFE with that cause.
+VACUUM_BAR = -1.01325  # a gauge pressure below this is below absolute vacuum
+TURN_DEG = 360.0  # a winch more than a turn outside its travel has wound or paid out >10 cm of tendon
+TRACKER_RANGE_MM = 1000.0  # the tracker's measuring volume: ±1 m on each axis (the task's target range)
+PROBE_FORCE_RANGE_N = 100.0  # the probe's load cell: ±100 N
+PROBE_STROKE_MM = (-1.0, 31.0)  # the 30 mm stroke, with 1 mm either side for the end stops
 RETURN_DELAY_UNIT_US = 2
 PROBE_AXES = ("axial", "lateral")  # Probe Axis (11): 0, 1
 

@@ -23,6 +23,7 @@ class SoftArmState:
         n = len(devices)
         obs = signals.observed
         obs.fill(np.nan)  # nothing read yet (telemetry shows the gap, not a made-up zero)
+        self.readings = obs  # every decoded reading, in the signal table's order
         self.angle_deg = obs[0:3]
         self.pressure_bar = obs[3:6]
         self.tip_mm = obs[6:9]
