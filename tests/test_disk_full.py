@@ -18,7 +18,8 @@ from typing import Any
 import can
 import pytest
 
-from spinal.tools.cli import EXIT_RECORD_LOST, EXIT_REFUSED
+from spinal.tools.cli import EXIT_RECORD_LOST, EXIT_REFUSED, EXIT_SAFE, run_exit_code
+from spinal.tools.report import format_summary
 from spinal.tools.telemetry import read
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -102,6 +103,11 @@ def test_lockstep_on_a_full_disk_runs_as_on_an_empty_one(tmp_path: Path) -> None
     assert len(cut) == LIMIT and (tmp_path / "free" / "t.tlm").read_bytes()[: len(cut)] == cut
     assert finger["telemetry_sha256"] != clean["telemetry_sha256"]
     assert (tmp_path / "full" / "t.tlm.stats.json").exists(), "the stats file is small enough to be written"
+    text = format_summary(summary)
+    lost = failures(summary)
+    rows = lost["telemetry"]["rows_not_written"]
+    assert f"NOT WRITTEN    telemetry {tmp_path / 'full' / 't.tlm'}: {rows} rows not written" in text
+    assert f"{lost['CAN log']['frames_not_written']} frames not written, File too large (EFBIG)" in text
 
 
 def test_real_time_on_a_full_disk_keeps_its_loop_and_its_rig(tmp_path: Path) -> None:
@@ -160,6 +166,18 @@ def test_lockstep_on_a_tmpfs_that_fills_up(tmp_path: Path) -> None:
     assert set(lost) == {"telemetry", "CAN log", "stats"}, lost
     finger = summary["rigs"]["finger"]
     assert [t["to"] for t in finger["safety_transitions"]] == ["ARMING", "RUNNING", "IDLE"]
+
+
+def test_a_rig_that_latched_safe_outranks_a_lost_record() -> None:
+    transitions = [{"to": "SAFE", "from": "RUNNING", "cause": "x", "t_s": 1.0, "tick": 1}]
+    summary = {
+        "rigs": {"finger": {"safety_transitions": transitions, "arming_timeouts": 0}},
+        "frames": {"ports": {"can0": {"lost": False}}},
+        "write_failures": [{"record": "telemetry", "file": "t.tlm", "error": "x", "rows_not_written": 1}],
+    }
+    assert run_exit_code(summary) == EXIT_SAFE
+    summary["rigs"]["finger"]["safety_transitions"] = []
+    assert run_exit_code(summary) == EXIT_RECORD_LOST
 
 
 def test_the_exit_code_is_documented(capsys: pytest.CaptureFixture[str]) -> None:
