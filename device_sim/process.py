@@ -34,6 +34,9 @@ log = logging.getLogger(__name__)
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 PARENT_POLL_S = 0.2  # how often the portable watch looks at the parent pid
 LAST_WORDS = 20  # lines of the emulator's stderr kept for the report of its death
+# A bound on waiting for its announcement, not a timing claim: one that exits says so at once, and on
+# a loaded machine the imports alone (MuJoCo, numpy) took over 30 s.
+COME_UP_S = 120.0
 
 
 def watch_parent(parent_pid: int, on_gone: Callable[[], None], poll_s: float = PARENT_POLL_S) -> str:
@@ -70,7 +73,7 @@ class EmulatorProcess:
     It ends with this process (`--parent`); Linux ties that to the thread that starts it, so start it
     on one that outlives it (the main thread does)."""
 
-    def __init__(self, config: Path, *, seed: int | None = None, timeout_s: float = 30.0) -> None:
+    def __init__(self, config: Path, *, seed: int | None = None, timeout_s: float = COME_UP_S) -> None:
         cmd = [sys.executable, "-m", "spinal", "sim", "serve", "--config", str(config), "--pty"]
         cmd += ["--parent", str(os.getpid())]
         if seed is not None:

@@ -223,7 +223,6 @@ class TelemetryRing:
         self._tail = 0
         self._dropped = 0
         self._rows_written = 0
-
         self._rows_not_written = 0
         self._bytes_written = 0
 
@@ -441,7 +440,7 @@ class TelemetryRing:
 
     @property
     def failure(self) -> WriteFailure | None:
-        """The write that failed (file, error, bytes the file holds), or None while the disk took all."""
+        """The write that failed (which file, what the system said), or None while the disk took all."""
         return self._failure
 
     @property

@@ -112,8 +112,10 @@ def test_an_emulator_that_dies_under_a_run_is_logged_and_in_the_summary(tmp_path
     summary = json.loads(out.strip().splitlines()[-1])
     died = summary["emulator"]["died"]
     assert died["pid"] == emulator and died["how"] == "killed by SIGKILL" and died["after_s"] > 1.0
-    first_safe = next(t for t in summary["rigs"]["finger"]["safety_transitions"] if t["to"] == "SAFE")
-    assert first_safe["cause"] == "bus lost: ['can0']"
+    assert summary["frames"]["ports"]["can0"]["lost"], "its adapter's pty is gone: the bus is lost"
+    causes = [t["cause"] for t in summary["rigs"]["finger"]["safety_transitions"] if t["to"] == "SAFE"]
+    # On a loaded machine the encoder may go stale (0.5 s) before the 20 failed reads that lose the bus.
+    assert causes and (causes[0] == "bus lost: ['can0']" or "encoder stale" in causes[0]), causes
 
 
 def test_a_clean_run_reports_no_emulator_death(tmp_path: Path) -> None:
