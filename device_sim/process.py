@@ -63,6 +63,13 @@ def watch_parent(parent_pid: int, on_gone: Callable[[], None], poll_s: float = P
     return how
 
 
+def _signal_name(number: int) -> str:
+    try:
+        return signal.Signals(number).name
+    except ValueError:  # a real-time signal has no name of its own
+        return f"signal {number}"
+
+
 class EmulatorProcessError(RuntimeError):
     """The emulator process did not come up; the message carries what it said."""
 
@@ -131,7 +138,7 @@ class EmulatorProcess:
             return
         if self._reader is not None:
             self._reader.join(timeout=1.0)
-        how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exited with status {code}"
+        how = f"killed by {_signal_name(-code)}" if code < 0 else f"exited with status {code}"
         self.death = {
             "pid": self.pid,
             "how": how,
