@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 PARENT_POLL_S = 0.2  # how often the portable watch looks at the parent pid
+ORPHAN_GRACE_S = 2.0  # how long an orphaned emulator may take to stop cleanly before it exits outright
 LAST_WORDS = 20  # lines of the emulator's stderr kept for the report of its death
 # A bound on waiting for its announcement, not a timing claim: one that exits says so at once, and on
 # a loaded machine the imports alone (MuJoCo, numpy) took over 30 s.
@@ -41,7 +42,8 @@ COME_UP_S = 120.0
 
 def watch_parent(parent_pid: int, on_gone: Callable[[], None], poll_s: float = PARENT_POLL_S) -> str:
     """Call `on_gone` once `parent_pid` is no longer this process's parent (it died, or had died before
-    this was called); returns how it is watched. On Linux the kernel also sends SIGTERM at its death."""
+    this was called), and end the process outright if it is still there ORPHAN_GRACE_S later; returns
+    how it is watched. On Linux the kernel also sends SIGTERM at the parent's death."""
     how = f"parent pid polled every {poll_s:g} s"
     if sys.platform.startswith("linux"):
         libc = ctypes.CDLL(None, use_errno=True)
@@ -57,6 +59,8 @@ def watch_parent(parent_pid: int, on_gone: Callable[[], None], poll_s: float = P
             time.sleep(poll_s)
         log.warning("the daemon (pid %d) that started this emulator is gone: stopping", parent_pid)
         on_gone()
+        time.sleep(ORPHAN_GRACE_S)  # a clean stop that takes longer is cut short: nobody reads the bench
+        os._exit(1)
 
     # Started after prctl, so a parent that died before it is seen here, not missed.
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()

@@ -89,7 +89,7 @@ def test_kill_9_of_spinal_run_ends_its_emulator(tmp_path: Path) -> None:
     try:
         proc.kill()
         proc.communicate(timeout=30)
-        wait_until("the orphaned emulator ends", lambda: ended(emulator), 5.0)
+        wait_until("the orphaned emulator ends", lambda: ended(emulator), 15.0)  # ~0.2 s unloaded
     finally:
         if not ended(emulator):
             os.kill(emulator, signal.SIGKILL)
@@ -138,10 +138,12 @@ WATCHED = textwrap.dedent(
 
     parent, mode, marks = int(sys.argv[1]), sys.argv[2], Path(sys.argv[3])
     signal.signal(signal.SIGTERM, lambda *_: (marks.joinpath("sigterm").touch(), os._exit(0)))
-    if mode == "poll":
+    if mode != "prctl":
         process.sys.platform = "elsewhere"  # as on a system without prctl: the pid watch alone
-    poll = 0.05 if mode == "poll" else 3600.0  # prctl alone: the watch would wake in an hour
-    how = process.watch_parent(parent, lambda: (marks.joinpath("poll").touch(), os._exit(0)), poll)
+    poll = 0.05 if mode != "prctl" else 3600.0  # prctl alone: the watch would wake in an hour
+    # "stuck": a clean stop that never ends; the watch ends the process itself after its grace
+    done = (lambda: None) if mode == "stuck" else (lambda: os._exit(0))
+    how = process.watch_parent(parent, lambda: (marks.joinpath("poll").touch(), done()), poll)
     marks.joinpath("ready").write_text(how)
     time.sleep(60)
     """
@@ -156,7 +158,10 @@ PARENT = textwrap.dedent(
 )
 
 
-@pytest.mark.parametrize(("mode", "how"), [("prctl", "PR_SET_PDEATHSIG"), ("poll", "parent pid polled")])
+@pytest.mark.parametrize(
+    ("mode", "how"),
+    [("prctl", "PR_SET_PDEATHSIG"), ("poll", "parent pid polled"), ("stuck", "parent pid polled")],
+)
 def test_the_emulator_notices_its_parent_died_either_way(tmp_path: Path, mode: str, how: str) -> None:
     if mode == "prctl" and not sys.platform.startswith("linux"):
         pytest.skip("PR_SET_PDEATHSIG is Linux's")
@@ -170,7 +175,7 @@ def test_the_emulator_notices_its_parent_died_either_way(tmp_path: Path, mode: s
         assert how in (tmp_path / "ready").read_text()
         parent.kill()
         parent.wait()
-        wait_until("the child ends with its parent", lambda: ended(child), 5.0)
+        wait_until("the child ends with its parent", lambda: ended(child), 15.0)  # < 2.5 s unloaded
         assert (tmp_path / ("sigterm" if mode == "prctl" else "poll")).exists()
     finally:
         if not ended(child):
