@@ -297,6 +297,7 @@ class RigRun:
             "rate_hz": self.spec.rate_hz,
             "final_state": self.supervisor.state.name,
             "safety_transitions": self.supervisor.summary(t0_ns),
+            "faults_after_shutdown": [f.as_dict(t0_ns) for f in self.supervisor.after_shutdown],
             "arming_timeouts": self.sequencer.arming_timeouts,
             "policy": self.active.loaded.describe(),
             "limits": self.rt.describe_limits(self.limits),
@@ -308,5 +309,7 @@ class RigRun:
                 "path": str(self.ring.path) if self.ring.path else None,
                 "rows": self.ring.rows_written,
                 "dropped": self.ring.dropped,
+                "not_written": self.ring.rows_not_written,  # after a write failed (disk full)
+                "error": self.ring.failure.error if self.ring.failure else None,
             },
         }

@@ -70,6 +70,7 @@ EXIT_SAFE = 3
 EXIT_ARMING_TIMEOUT = 4
 EXIT_ESTOP = 5
 EXIT_BUS_LOST = 6
+EXIT_RECORD_LOST = 7  # the run was clean, but a record file (telemetry, CAN log, stats, plot) is incomplete
 EXIT_INTERRUPTED = 130  # the shell's 128 + SIGINT, for Ctrl-C before a run has started
 
 
@@ -84,6 +85,8 @@ def run_exit_code(summary: dict) -> int:
         return EXIT_ARMING_TIMEOUT
     if any(t["to"] == "SAFE" for r in rigs for t in r["safety_transitions"]):
         return EXIT_SAFE
+    if summary.get("write_failures"):
+        return EXIT_RECORD_LOST
     return EXIT_OK
 
 
@@ -200,6 +203,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         summary = run()
         add_measured_load(summary, config)
         _add_child_affinity(summary, daemon, emulator_proc, control)
+        if emulator_proc is not None:  # an emulator that died under the run says so here, not only in the log
+            summary["emulator"] = {"pid": emulator_proc.pid, "died": emulator_proc.death}
     finally:
         if control is not None:
             control.stop()
@@ -215,7 +220,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             out = Path(args.plot)
             if len(summary["rigs"]) > 1:
                 out = out.with_name(f"{out.stem}.{name}{out.suffix}")
-            plot_run(Path(path), out)
+            try:
+                plot_run(Path(path), out)
+            except OSError as exc:  # a full disk: said in the summary, like the records it could not hold
+                summary["write_failures"].append(
+                    {"record": "plot", "file": str(out), "error": exc.strerror or str(exc)}
+                )
+                continue
             plots.append(str(out))
         summary["plot"] = plots
     if args.json:
@@ -254,7 +265,12 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
         else:
             raise ServeError("name a rig (e.g. finger) or give --config CONFIG")
         options = ServeOptions(
-            can=args.can, pty=args.pty, rate_hz=args.rate, duration_s=args.duration, seed=args.seed
+            can=args.can,
+            pty=args.pty,
+            rate_hz=args.rate,
+            duration_s=args.duration,
+            seed=args.seed,
+            parent_pid=args.parent,
         )
         options.check()
         return serve(config, options, lambda where: print(json.dumps(where), flush=True))
@@ -488,9 +504,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Load CONFIG, arm every rig, run its policy under its safety supervisor, return "
         "every rig to its safe command and print a summary. In real time an emulated rig runs in its own "
         "process (`spinal sim serve`) behind USB-adapter ptys, as a bench would.",
-        epilog="exit status: 0 clean run; 2 refused to start (config, policy or bus); 3 a rig latched SAFE; "
-        "4 arming timed out; 5 e-stop; 6 a bus was lost; 1 an internal error. When several apply, the "
-        "highest in this order wins: bus lost, e-stop, arming timeout, SAFE.",
+        epilog="exit status: 0 clean run; 2 refused to start (config, policy, bus, or no room for the "
+        "telemetry); 3 a rig latched SAFE; 4 arming timed out; 5 e-stop; 6 a bus was lost; 7 a record "
+        "(telemetry, CAN log, stats or plot) could not be written in full, e.g. the disk filled: the run "
+        "itself went on untouched and the summary's write_failures names each file and what it lost; "
+        "1 an internal error. When several apply, the first in this order wins: bus lost, e-stop, "
+        "arming timeout, SAFE, record lost.",
     )
     run.add_argument("config", help="TOML config, e.g. configs/finger.toml")
     run.add_argument(
@@ -539,6 +558,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--seed", type=_seed, default=None, help="emulator seed (default: the config's)")
     serve.add_argument("--rate", type=float, default=1000.0, help="emulator tick rate (Hz)")
     serve.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    serve.add_argument(
+        "--parent", type=int, metavar="PID", help="end when process PID ends (the daemon that started it)"
+    )
     serve.set_defaults(func=cmd_sim_serve)
 
     pol = sub.add_parser("policy", help="policy files").add_subparsers(dest="policy_command", required=True)

@@ -50,6 +50,8 @@ def _rig_lines(name: str, r: dict[str, Any]) -> list[str]:
     lines.append(f"    safety       final state {r['final_state']}; transitions:")
     for t in r["safety_transitions"]:
         lines.append(f"      t={t['t_s']:8.3f} s  {t['from']:>7} -> {t['to']:<7} {t['cause']}")
+    for f in r.get("faults_after_shutdown") or []:
+        lines.append(f"      t={f['t_s']:8.3f} s  after shutdown, not latched: {f['cause']}")
     f = r["frames"]
     faults = {k: v for k, v in f.items() if k not in ("decoded", "total_errors") and v}
     why = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in faults.items())
@@ -64,6 +66,15 @@ def _rig_lines(name: str, r: dict[str, Any]) -> list[str]:
         f"    telemetry    {tele['rows']} rows ({tele['dropped']} dropped){where}, sha256 {sha[:16]}…"
     )
     return lines
+
+
+def _failure_line(f: dict[str, Any]) -> str:
+    lost = ""
+    if "rows_not_written" in f:
+        lost = f"{f['rows_not_written']} rows not written, "
+    elif "frames_not_written" in f:
+        lost = f"{f['frames_not_written']} frames not written, "
+    return f"  NOT WRITTEN    {f['record']} {f['file']}: {lost}{f['error']}"
 
 
 def format_summary(s: dict[str, Any]) -> str:
@@ -100,6 +111,17 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append("  router         " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in router.items()))
     if s.get("process"):
         lines.append(f"  process        {s['process_described']}")
+    died = (s.get("emulator") or {}).get("died")
+    if died:
+        lines.append(
+            f"  EMULATOR DIED  process {died['pid']} {died['how']} {died['after_s']:g} s after it started"
+            + (f": {died['last_words'][-1]}" if died["last_words"] else "")
+        )
+    log = s.get("can_log")
+    if log:
+        lines.append(f"  CAN log        {log['frames']} frames written to {log['path']}")
     for plot in s.get("plot") or []:
         lines.append(f"  plot           {plot}")
+    for f in s.get("write_failures") or []:
+        lines.append(_failure_line(f))
     return "\n".join(lines)
