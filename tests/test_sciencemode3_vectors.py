@@ -144,7 +144,8 @@ def test_spinal_against_a_rehamove3_stops_at_get_extended_version() -> None:
     assert port.sent[-1] == sm.encode(sm.GetExtendedVersion(), 1)  # not a ScienceMode 3 command
     port.rx = SM3_ACKS["Unknown_Cmd n1 (generic ack)"]
     drv.read(2 * TICK_NS)
-    assert state.stim_fault == "stimulator answered Unknown_Command: SUCCESSFUL" and not state.stim_ready
+    assert state.stim_fault == "stimulator answered Get_Extended_Version with Unknown_Command: SUCCESSFUL"
+    assert not state.stim_ready
 
 
 def test_spinal_against_a_rehamove3_takes_every_pulse_for_unacknowledged() -> None:
@@ -156,16 +157,17 @@ def test_spinal_against_a_rehamove3_takes_every_pulse_for_unacknowledged() -> No
         SM3_ACKS["Get_Device_Id_Ack n0"],
         sm.encode(sm.GetExtendedVersionAck(0, (1, 0, 0), (4, 0, 0)), 1),
         SM3_ACKS["Get_Stim_Status_Ack n2 ll_initialized"],
-        SM3_ACKS["Ll_Init_Ack n3 ok"],
     ]
     for tick, answer in enumerate(answers, start=1):
         port.rx = answer
         drv.read(tick * TICK_NS)
         drv.write(np.zeros(4), tick * TICK_NS)
+    port.rx = SM3_ACKS["Ll_Init_Ack n3 ok"]
+    drv.read(4 * TICK_NS)
     assert state.stim_ready and state.stim_fault is None
-    drv.write(np.array([20.5, 200.0, 0.0, 0.0]), 5 * TICK_NS)
+    drv.write(np.array([20.5, 200.0, 0.0, 0.0]), 4 * TICK_NS)  # the first tick it may pulse
     assert port.sent[-1] == sm.encode_biphasic_config(4, 0, 20.5, 200)  # biceps: channel 0
     port.rx = SM3_ACKS["Ll_Channel_Config_Ack n4 ok"]
-    drv.read(6 * TICK_NS)
+    drv.read(5 * TICK_NS)
     assert drv.decoded.errors[sm.DecodeFault.WRONG_LENGTH] == 1
     assert state.ack_late == "no acknowledgement of biceps pulse (packet 4) within 40 ms"

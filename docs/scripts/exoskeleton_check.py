@@ -1,5 +1,6 @@
 """Check an exoskeleton board against our EDS with the `canopen` package (not spinal's codec): its
-heartbeat, identity, heartbeat settings, PDO mappings, and one TPDO1 while operational. No RPDO is
+heartbeat, identity, heartbeat settings, PDO mappings, and the TPDO1 that answers a SYNC while
+operational. No RPDO is
 sent, so every brake stays engaged. usage: python docs/scripts/exoskeleton_check.py INTERFACE CHANNEL
 (socketcan can0, slcan /dev/ttyACM0, or slcan and the emulator's pty)
 """
@@ -25,8 +26,12 @@ try:
     board.tpdo.read()  # the mappings, read back by SDO
     print("TPDO1 maps:", [var.name for var in board.tpdo[1].map])
     board.nmt.state = "OPERATIONAL"
-    if board.tpdo[1].wait_for_reception(timeout=5.0) is None:  # every 40 ms while operational
-        sys.exit("no TPDO1 within 5 s: timed out")
+    for _ in range(50):  # the board samples and sends TPDO1 on each SYNC (transmission type 1)
+        network.sync.transmit()
+        if board.tpdo[1].wait_for_reception(timeout=0.1) is not None:
+            break
+    else:
+        sys.exit("no TPDO1 answered 50 SYNCs: timed out")
     print("elbow angle (deg):", board.tpdo[1]["Elbow angle"].phys)
     print("brakes engaged:", [bool(board.tpdo[1][f"Brake state.{j} brake"].raw) for j in BRAKES])
     board.nmt.state = "PRE-OPERATIONAL"
