@@ -32,6 +32,7 @@ bench-quick: $(STAMP)
 
 docs: $(STAMP)
 	$(BIN)/spinal config reference --out docs/config.md
+	$(BIN)/python -m spinal.tools.lifecycle_doc docs/architecture.md
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

@@ -78,11 +78,6 @@ class SignalTable:
         self.requested = self.block[n_obs : n_obs + n_act]
         self.command = self.block[n_obs + n_act : n_obs + 2 * n_act]
         self.supervised = self.block[n_obs + 2 * n_act :]
-        self._obs_index = {name: i for i, (name, _) in enumerate(self.observed_spec)}
-
-    def observed_view(self, name: str) -> int:
-        """Index of one observed signal in `observed`."""
-        return self._obs_index[name]
 
     def as_meta(self) -> dict[str, list[list[str]]]:
         return {
@@ -96,6 +91,10 @@ class Driver(Protocol):
     """The rig's boards as the loop sees them: decode in `read`, encode in `write`, never raise."""
 
     arming_steps: int
+    # When a disarm goes out: after the tick's command (CAN: the command frames are fire-and-forget), or
+    # before it (a half-duplex serial bus, whose tick ends with a read request the devices answer: the
+    # release must not land among their replies).
+    disarm_after_write: bool
 
     def read(self, now_ns: int) -> None:
         """Decode what arrived since the last rig tick into the signal table (CAN frames are routed

@@ -435,16 +435,6 @@ def encode_input_torque(node_id: int, torque_nm: float) -> tuple[int, bytes]:
         raise ValueError(f"{torque_nm} overflows float32") from exc
 
 
-def pack_input_torque(torque_nm: float) -> bytes:
-    """Set_Input_Torque's payload alone, for a driver that precomputed its ids (the loop's hot path)."""
-    if not math.isfinite(torque_nm):
-        raise ValueError(f"{torque_nm} is not finite")
-    try:
-        return _F32_PAD.pack(torque_nm)
-    except OverflowError as exc:
-        raise ValueError(f"{torque_nm} overflows float32") from exc
-
-
 class TorqueBatch:
     """Set_Input_Torque payloads for several axes, packed by one struct call (a tick's torques)."""
 

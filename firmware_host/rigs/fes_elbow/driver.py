@@ -19,6 +19,8 @@ class FesDriver:
     """Both devices behind the one Driver interface the daemon runs."""
 
     arming_steps = 1
+    # The disarm follows the tick's command: CAN, and the stimulator's USB serial line is full duplex.
+    disarm_after_write = True
 
     def __init__(self, stimulator: StimulatorDriver, exoskeleton: ExoDriver) -> None:
         self.stim = stimulator

@@ -27,6 +27,8 @@ class TendonDriver:
     """Decodes feedback and encodes commands for every tendon axis; counts what it drops."""
 
     arming_steps = 3
+    # CAN: the disarm follows the tick's torque frames.
+    disarm_after_write = True
 
     def __init__(
         self, spec: FingerSpec, state: TendonState, ports: Mapping[str, CanPort], router: FrameRouter
