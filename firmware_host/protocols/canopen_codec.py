@@ -11,8 +11,11 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from enum import IntEnum, IntFlag, StrEnum
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+
+from spinal.firmware_host.protocols import kernel
+from spinal.firmware_host.protocols.kernel import Fault
 
 MAX_NODE_ID = 0x7F
 MAX_STANDARD_ID = 0x7FF
@@ -151,7 +154,7 @@ class DataType(IntEnum):
     UNSIGNED64 = 0x001B
 
 
-class DecodeFault(StrEnum):
+class DecodeFault(Fault):
     """Why a frame was dropped; the loop counts these rather than crashing on them."""
 
     WRONG_LENGTH = "wrong_length"
@@ -161,10 +164,9 @@ class DecodeFault(StrEnum):
 
 
 @dataclass(frozen=True, slots=True)
-class DecodeError:
-    """A payload that did not parse, kept whole so it can be logged next to its count."""
+class DecodeError(kernel.DecodeError):
+    """A payload that did not parse (`reason`, a DecodeFault), kept whole to be logged next to its count."""
 
-    reason: DecodeFault
     data: bytes
 
 
@@ -827,29 +829,8 @@ class PdoLayout:
 # --- counting --------------------------------------------------------------------------------------------
 
 
-@dataclass(slots=True)
-class FrameCounters:
-    """Tallies what the loop received, so dropped frames show up in telemetry."""
+class FrameCounters(kernel.FrameCounters):
+    """CANopen frames decoded and dropped, by DecodeFault."""
 
-    decoded: int = 0
-    errors: dict[DecodeFault, int] = field(default_factory=lambda: dict.fromkeys(DecodeFault, 0))
-
-    def record(self, result: object) -> None:
-        """Count one decode result; anything but a DecodeError counts as decoded."""
-        if isinstance(result, DecodeError):
-            self.errors[result.reason] += 1
-        else:
-            self.decoded += 1
-
-    @property
-    def total_errors(self) -> int:
-        """All dropped frames, whatever the reason."""
-        return sum(self.errors.values())
-
-    def as_dict(self) -> dict[str, int]:
-        """Flat counts keyed by fault name, ready for telemetry."""
-        return {
-            "decoded": self.decoded,
-            **{fault.value: count for fault, count in self.errors.items()},
-            "total_errors": self.total_errors,
-        }
+    __slots__ = ()
+    FAULTS = DecodeFault

@@ -10,8 +10,11 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from enum import IntEnum, IntFlag, StrEnum
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+
+from spinal.firmware_host.protocols import kernel
+from spinal.firmware_host.protocols.kernel import Fault
 
 MAX_NODE_ID = 0x3F
 MAX_CMD_ID = 0x1F
@@ -148,7 +151,7 @@ class AxisError(IntFlag):
     CALIBRATION_ERROR = 0x40000000
 
 
-class DecodeFault(StrEnum):
+class DecodeFault(Fault):
     """Why a frame was dropped; the loop counts these rather than crashing on them."""
 
     EXTENDED_ID = "extended_id"
@@ -277,10 +280,9 @@ class Decoded:
 
 
 @dataclass(frozen=True, slots=True)
-class DecodeError:
-    """A frame that did not parse, kept whole so it can be logged next to its count."""
+class DecodeError(kernel.DecodeError):
+    """A frame that did not parse (`reason`, a DecodeFault), kept whole to be logged next to its count."""
 
-    reason: DecodeFault
     arb_id: int
     data: bytes
 
@@ -645,32 +647,11 @@ def decode_fast(arb_id: int, data: bytes) -> tuple[int, int, tuple] | None:
     return arb_id >> 5, cmd, values
 
 
-@dataclass(slots=True)
-class FrameCounters:
-    """Tallies what the loop received, so dropped frames show up in telemetry."""
+class FrameCounters(kernel.FrameCounters):
+    """CANSimple frames decoded and dropped, by DecodeFault."""
 
-    decoded: int = 0
-    errors: dict[DecodeFault, int] = field(default_factory=lambda: dict.fromkeys(DecodeFault, 0))
-
-    def record(self, result: object) -> None:
-        """Count one decode result; anything but a DecodeError counts as decoded."""
-        if isinstance(result, DecodeError):
-            self.errors[result.reason] += 1
-        else:
-            self.decoded += 1
-
-    @property
-    def total_errors(self) -> int:
-        """All dropped frames, whatever the reason."""
-        return sum(self.errors.values())
-
-    def as_dict(self) -> dict[str, int]:
-        """Flat counts keyed by fault name, ready for telemetry."""
-        return {
-            "decoded": self.decoded,
-            **{fault.value: count for fault, count in self.errors.items()},
-            "total_errors": self.total_errors,
-        }
+    __slots__ = ()
+    FAULTS = DecodeFault
 
 
 def enum_name(enum_cls: type[IntEnum], value: int) -> str:

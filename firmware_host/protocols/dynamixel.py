@@ -15,9 +15,11 @@ import struct
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from enum import IntEnum, StrEnum
+from enum import IntEnum
 
 import numpy as np
+
+from spinal.firmware_host.protocols.kernel import Fault, fault_counts
 
 HEADER = b"\xff\xff\xfd\x00"
 BROADCAST_ID = 0xFE
@@ -81,7 +83,7 @@ class FactoryResetOption(IntEnum):
     EXCEPT_ID_AND_BAUD = 0x02
 
 
-class FrameFault(StrEnum):
+class FrameFault(Fault):
     """Why the framer dropped bytes; each has its counter."""
 
     CRC = "crc"
@@ -430,7 +432,7 @@ class FramerCounters:
 
     packets: int = 0
     discarded_bytes: int = 0
-    faults: dict[FrameFault, int] = field(default_factory=lambda: dict.fromkeys(FrameFault, 0))
+    faults: dict[FrameFault, int] = field(default_factory=lambda: fault_counts(FrameFault))
 
     @property
     def total_errors(self) -> int:

@@ -17,9 +17,12 @@ from __future__ import annotations
 import struct
 from binascii import crc_hqx
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from enum import IntEnum, StrEnum
+from dataclasses import dataclass
+from enum import IntEnum
 from typing import NamedTuple
+
+from spinal.firmware_host.protocols import kernel
+from spinal.firmware_host.protocols.kernel import Fault
 
 START = 0xF0
 STOP = 0x0F
@@ -145,7 +148,7 @@ class Interpolation(IntEnum):
     LINEAR = 1
 
 
-class DecodeFault(StrEnum):
+class DecodeFault(Fault):
     """Why a framed packet did not decode; the loop counts these instead of raising."""
 
     UNKNOWN_COMMAND = "unknown_command"
@@ -491,27 +494,19 @@ Message = (
 
 
 @dataclass(frozen=True, slots=True)
-class DecodeError:
-    """A packet that framed but did not decode, kept whole for the log next to its count."""
+class DecodeError(kernel.DecodeError):
+    """A packet that framed but did not decode (`reason`, a DecodeFault), kept whole for the log."""
 
-    reason: DecodeFault
     command: int
     number: int
     data: bytes
 
 
-@dataclass(slots=True)
-class DecodeCounters:
+class DecodeCounters(kernel.FrameCounters):
     """Tallies of decoded packets and decode faults, for telemetry next to the framer's."""
 
-    decoded: int = 0
-    errors: dict[DecodeFault, int] = field(default_factory=lambda: dict.fromkeys(DecodeFault, 0))
-
-    def record(self, result: object) -> None:
-        if isinstance(result, DecodeError):
-            self.errors[result.reason] += 1
-        else:
-            self.decoded += 1
+    __slots__ = ()
+    FAULTS = DecodeFault
 
 
 # --- points --------------------------------------------------------------------------------
