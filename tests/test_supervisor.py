@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import FINGER_CONFIG
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from spinal.firmware_host.config import load_config
@@ -315,11 +315,15 @@ def test_the_clamp_is_numpys_formula_bit_for_bit(requested, command, lo, hi, sle
     st.lists(st.sampled_from([0.0, 0.01, -0.029999, 0.03, 0.0300001, -0.05]), min_size=6, max_size=6),
     st.lists(st.sampled_from([0, 39, 40, 41]), min_size=6, max_size=6),
     st.lists(st.sampled_from([0.0, 99.0, 100.0, 500.0]), min_size=6, max_size=6),
+    st.lists(st.sampled_from([0.0, 0.0, 0.0, 0.0, 280.0, -1e6]), min_size=6, max_size=6),
 )
-def test_the_combined_check_never_hides_a_rule(enc, hb, error, state, lengths, same, moved) -> None:  # type: ignore[no-untyped-def]
+# Every other rule passes and one encoder velocity was refused: the happy path must not pass it.
+@example([0] * 6, [0] * 6, [0] * 6, [8] * 6, [0.0] * 6, [0] * 6, [0.0] * 6, [0.0, 280.0, 0.0, 0.0, 0.0, 0.0])
+def test_the_combined_check_never_hides_a_rule(enc, hb, error, state, lengths, same, moved, refused) -> None:  # type: ignore[no-untyped-def]
     """The one-expression happy path passes exactly when working through every rule finds nothing."""
     b = Bench()
     s = b.state
+    s.implausible_velocity[:] = refused
     now = 10 * PERIOD
     s.encoder_stamp_ns[:] = [now - e if e != NEVER else NEVER for e in enc]
     s.heartbeat_stamp_ns[:] = [now - h if h != NEVER else NEVER for h in hb]

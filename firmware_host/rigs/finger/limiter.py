@@ -2,8 +2,9 @@
 
 While running, each tendon's current is clamped to its [min, max] and to its slew per tick; the
 generic supervisor latches SAFE on any cause `check` or `limit` returns: a stale encoder, a lost
-heartbeat or Iq, an axis error or an axis out of closed loop, a tendon outside its excursion window,
-a frozen encoder, a non-finite request. SAFE, arming and shutdown hold the rig's own floor.
+heartbeat or Iq, an encoder velocity beyond what the boards can turn, an axis error or an axis out of
+closed loop, a tendon outside its excursion window, a frozen encoder, a non-finite request. SAFE,
+arming and shutdown hold the rig's own floor.
 
 The per-tick work runs on Python floats and lists: a numpy call on six values costs more than the
 arithmetic, and a reduction several times that. Each fast path computes exactly what its numpy
@@ -19,6 +20,7 @@ import numpy as np
 
 from spinal.firmware_host.envelope import ActionLimits
 from spinal.firmware_host.protocols.cansimple import AxisError, AxisState, enum_name
+from spinal.firmware_host.rigs.finger.driver import max_velocity_turns_s
 from spinal.firmware_host.rigs.finger.spec import FingerSpec
 from spinal.firmware_host.rigs.finger.state import NEVER, TendonState
 
@@ -42,6 +44,7 @@ class TendonLimiter:
         # late frame is "older than 2 periods". In lockstep (no jitter) it changes nothing.
         self.max_encoder_age_ns = int((s["encoder_max_age_periods"] + 0.5) * period_ns)
         self.max_heartbeat_age_ns = int(s["heartbeat_timeout_s"] * 1e9)
+        self.max_velocity_turns_s = max_velocity_turns_s(spec)
         iq_hz = spec.boards["iq_hz"]
         self.max_iq_age_ns = int((2.5 / iq_hz) * 1e9) if iq_hz > 0 else 0
         self.frozen_frames = int(s["frozen_encoder_frames"])
@@ -114,6 +117,7 @@ class TendonLimiter:
             now_ns - min(s.encoder_stamp_ns) <= self.max_encoder_age_ns
             and now_ns - min(s.heartbeat_stamp_ns) <= self.max_heartbeat_age_ns
             and (not self.max_iq_age_ns or now_ns - min(s.iq_stamp_ns) <= self.max_iq_age_ns)
+            and not any(s.implausible_velocity)
             and not any(s.axis_error)
             and s.axis_state.count(self._closed) == self._n
             and min(lengths) >= lo
@@ -146,6 +150,12 @@ class TendonLimiter:
             if stamps[i] == NEVER:
                 return f"{s.names[i]} Iq never received"
             return f"{s.names[i]} Iq stale: {(now_ns - stamps[i]) / 1e6:.1f} ms old"
+        for i, vel in enumerate(s.implausible_velocity):
+            if vel:
+                return (
+                    f"{s.names[i]} encoder velocity {vel:.4g} turns/s is beyond the board: "
+                    f"±{self.max_velocity_turns_s:.1f} turns/s is its back-EMF speed at the overvoltage trip"
+                )
         for i, error in enumerate(s.axis_error):
             if error:
                 return f"{s.names[i]} axis error {AxisError(error)!r}"

@@ -1,8 +1,8 @@
 """The finger rig's config sections, parsed and checked: tendons, boards, motor, safety, task board.
 
 Seeds 000/001 set the limits (250 mA floor, 1800 mA cap, 200 Hz); the `[boards]` section states the
-ODrive settings a lab applies to its boards (heartbeat, encoder and Iq rates, watchdog), which the
-bus budget, the freshness rules and the emulated boards all follow.
+ODrive settings a lab applies to its boards (heartbeat, encoder and Iq rates, watchdog, overvoltage
+trip), which the bus budget, the freshness and plausibility rules and the emulated boards all follow.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ TENDONS = Section(
 )
 BOARDS = Section(
     "boards",
-    "The ODrive settings the lab applied to every tendon board (odrivetool: axis.config.can.*).",
+    "The ODrive settings the lab applied to every tendon board (odrivetool: axis.config.can.*, config.*).",
     (
         Key(
             "heartbeat_hz",
@@ -104,6 +104,16 @@ BOARDS = Section(
             lo_open=True,
             unit="s",
             doc="axis.config.watchdog_timeout: the board disarms without a setpoint for this long",
+        ),
+        Key(
+            "dc_bus_overvoltage_trip_v",
+            "float",
+            56.0,
+            lo=1.0,
+            hi=100.0,
+            unit="V",
+            doc="config.dc_bus_overvoltage_trip_level: the board disarms above it, so no encoder velocity "
+            "beyond its back-EMF speed, 8.27·V / (60·Kt) turns/s, is a measurement (a sensor fault)",
         ),
     ),
 )
