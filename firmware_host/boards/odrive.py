@@ -25,12 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from spinal.firmware_host.boards import NEVER
 from spinal.firmware_host.protocols import cansimple as cs
 from spinal.firmware_host.transports.can_transport import CanPort
 from spinal.firmware_host.transports.frame_router import FrameRouter, Handler
 from spinal.firmware_host.transports.frames import Batch
-
-NEVER = -(1 << 62)  # the stamp of a signal never received: older than any age limit, told apart in messages
 
 # ODrive's torque constant from Kv: Kt = 8.27 / Kv (Nm/A, Kv in rpm/V).
 KT_TIMES_KV = 8.27
@@ -78,6 +77,8 @@ class ODriveAxes:
     """Decodes feedback and encodes commands for a set of ODrive axes; counts what it drops."""
 
     arming_steps = 3
+    # CAN: a disarm follows the tick's torque frames (a rig driver on this master says so too).
+    disarm_after_write = True
 
     def __init__(
         self,

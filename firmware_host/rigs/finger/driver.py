@@ -32,8 +32,7 @@ class TendonDriver:
     """The finger's Driver: every tendon axis through one ODrive axes master."""
 
     arming_steps = ODriveAxes.arming_steps
-    # CAN: the disarm follows the tick's torque frames.
-    disarm_after_write = True
+    disarm_after_write = ODriveAxes.disarm_after_write
 
     def __init__(
         self, spec: FingerSpec, state: TendonState, ports: Mapping[str, CanPort], router: FrameRouter

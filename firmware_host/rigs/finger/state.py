@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from spinal.firmware_host.boards.odrive import NEVER, AxesState
+from spinal.firmware_host.boards import NEVER
+from spinal.firmware_host.boards.odrive import AxesState
 from spinal.firmware_host.rig import SignalTable
 
 __all__ = ["NEVER", "TendonState"]

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from spinal.firmware_host.boards.dynamixel import BusDevice, DynamixelMaster
 from spinal.firmware_host.protocols import dynamixel as dxl
 from spinal.firmware_host.rigs.soft_arm import devices as dv
 from spinal.firmware_host.rigs.soft_arm.spec import SoftArmSpec
@@ -28,39 +29,43 @@ from spinal.firmware_host.rigs.soft_arm.state import SoftArmState
 from spinal.firmware_host.transports.serial_transport import SerialPort
 
 _U16 = struct.Struct("<H")
-Handler = Callable[[int, dxl.StatusPacket], bool]
-
-
-class _Transaction:
-    """What the packets of one tick expect back: which devices answer, and what to do with each reply."""
-
-    def __init__(self, name: str, indices: list[int], handle: Handler) -> None:
-        self.name = name
-        self.indices = indices
-        self.expected = frozenset(indices)
-        self.handle = handle
 
 
 class SoftArmDriver:
-    """Encodes the tick's Sync Write and Sync Read, decodes the replies, runs the start-up sequence."""
+    """The tick's Sync Write and Sync Read and the start-up sequence, on one Dynamixel master."""
 
     # Disarm's torque-off must go out before the tick's Sync Read, not into its replies.
-    disarm_after_write = False
+    disarm_after_write = DynamixelMaster.disarm_after_write
 
     def __init__(self, spec: SoftArmSpec, state: SoftArmState, port: SerialPort) -> None:
         self.spec = spec
         self.state = state
-        self.port = port
-        self.framer = dxl.Framer()
         self.devices = spec.devices
         d = spec.dynamixel
         self._index = {dev.id: i for i, dev in enumerate(self.devices)}
         self._ids = tuple(dev.id for dev in self.devices)
         self._all = list(range(len(self.devices)))
         self._roles = [dev.role for dev in self.devices]
+        servo_models = tuple(d["servo_models"])
+        self.bus = DynamixelMaster(
+            port,
+            [
+                BusDevice(
+                    dev.id,
+                    dev.name,
+                    dev.label,
+                    dev.role,
+                    servo_models if dev.role == dv.SERVO else dv.ROLE_MODELS[dev.role],
+                )
+                for dev in self.devices
+            ],
+            state,
+            dxl.SyncReadPlan(dv.PRESENT, dv.PRESENT_SIZE, self._ids, layout="iii"),
+            self._on_present,
+        )
         writes = spec.write_devices
         self._encoder = dxl.SyncWriteEncoder(dv.GOAL, dv.GOAL_SIZE, [w.id for w in writes], signed=True)
-        self._plan = dxl.SyncReadPlan(dv.PRESENT, dv.PRESENT_SIZE, self._ids, layout="iii")
+        self._plan = self.bus.cyclic
         self._values = [0] * len(writes)
         self._pushes = spec.pushes
         s = spec.safety
@@ -74,11 +79,6 @@ class SoftArmDriver:
         self._torqued = [i for i, r in enumerate(self._roles) if r != dv.TRACKER]
         self._probe = self._index.get(d["probe_id"]) if d["probe"] else None
         self._slot = [(r, self._role_slot(i)) for i, r in enumerate(self._roles)]
-        self._cyclic = _Transaction("Sync Read", self._all, self._on_present)
-        self._answered = np.zeros(len(self.devices), dtype=bool)
-        self._sent: _Transaction | None = None
-        self._line_busy = False
-        self._tick = 0
         self._steps: list[Callable[[int], None]] = [
             self._ping,
             self._reboot_if_alerted,
@@ -94,31 +94,10 @@ class SoftArmDriver:
         self._problems: list[str] = []
         self._written: set[tuple[int, str]] = set()
         self._rebooted = False
-        self.decoded = 0
-        self.error_replies = 0
-        self.bad_replies = 0
-        self.stray = 0
-        self.write_failures = 0
-        self.timeouts = [0] * len(self.devices)
 
     def _role_slot(self, i: int) -> int:
         """Index of device i among the devices of its role."""
         return sum(1 for r in self._roles[:i] if r == self._roles[i])
-
-    # -- sending ----------------------------------------------------------------------------------
-
-    def _send(self, data: bytes) -> None:
-        if not self.port.write(data):
-            self.write_failures += 1
-
-    def _expect(self, name: str, indices: list[int], handle: Handler, packet: bytes) -> None:
-        """Send a packet that devices answer: it is this tick's only traffic."""
-        self._send(packet)
-        self._sent = _Transaction(name, indices, handle)
-        self._line_busy = True
-
-    def _sync_write(self, address: int, values: list[tuple[int, int]]) -> bytes:
-        return dxl.sync_write(address, 1, [(self._ids[i], bytes((v,))) for i, v in values])
 
     def _goals(self, command: list[float], probe_mm: float) -> bytes:
         """The tick's Sync Write; ValueError for a value the winches or valves must never get."""
@@ -144,48 +123,11 @@ class SoftArmDriver:
     # -- receiving --------------------------------------------------------------------------------
 
     def read(self, now_ns: int) -> None:
-        """Drain the line, match each status packet to the device it is from, count who did not answer."""
-        self._tick += 1
-        tx, self._sent = self._sent, None
-        data = self.port.read()
-        if not data and tx is None:
-            return
+        """The master drains the line and matches the replies; the winches' angles are known once each
+        has answered a Sync Read."""
         state = self.state
-        answered = self._answered
-        answered.fill(False)
-        for packet in self.framer.feed(data) if data else ():
-            i = self._index.get(packet.id, -1) if type(packet) is dxl.StatusPacket else -1
-            if tx is None or i not in tx.expected:
-                self.stray += 1
-                continue
-            state.alert[i] = bool(packet.error & dxl.ALERT_BIT)
-            number = packet.error & dxl.ERROR_NUMBER_MASK
-            if number:
-                state.error_number[i] = number
-                self.error_replies += 1
-            elif tx.handle(i, packet):
-                state.error_number[i] = 0
-                answered[i] = True
-                self.decoded += 1
-            else:
-                self.bad_replies += 1
-        if tx is self._cyclic:
-            self._count_cyclic()
-        elif tx is not None:
-            missing = [i for i in tx.indices if not answered[i]]
-            if missing:
-                self._missing(tx.name, missing)
-
-    def _count_cyclic(self) -> None:
-        state = self.state
-        for i in self._all:
-            if self._answered[i]:
-                state.missed[i] = 0
-                state.answered_tick[i] = self._tick
-            else:
-                state.missed[i] += 1
-                self.timeouts[i] += 1
-        if not state.angles_seen and all(state.answered_tick[i] > 0 for i in self._servos):
+        cyclic = self.bus.read()
+        if cyclic and not state.angles_seen and all(state.answered_tick[i] > 0 for i in self._servos):
             state.angles_seen = True
 
     def _on_present(self, i: int, packet: dxl.StatusPacket) -> bool:
@@ -213,28 +155,22 @@ class SoftArmDriver:
     def _label(self, i: int) -> str:
         return self.devices[i].label
 
-    def _missing(self, what: str, indices: list[int]) -> None:
-        if what == "Ping":
-            self._problems.append("no answer to Ping from " + ", ".join(self._label(i) for i in indices))
-        else:  # a device at Status Return Level 0 answers only Ping: what it did not say is rewritten
-            for i in indices:
-                self._found.setdefault(i, {}).setdefault("unanswered", 1)
+    def _no_ping(self, indices: list[int]) -> None:
+        self._problems.append("no answer to Ping from " + ", ".join(self._label(i) for i in indices))
 
-    def _on_ping(self, i: int, packet: dxl.StatusPacket) -> bool:
-        reply = dxl.parse_ping_reply(packet.params)
-        if reply is None:
-            return False
-        self._found.setdefault(i, {})["model"] = reply[0]
-        self._check_model(i, reply[0])
-        return True
+    def _unanswered(self, indices: list[int]) -> None:
+        """A device at Status Return Level 0 answers only Ping: what it did not say is rewritten."""
+        for i in indices:
+            self._found.setdefault(i, {}).setdefault("unanswered", 1)
+
+    def _on_model(self, i: int, model: int) -> None:
+        self._found.setdefault(i, {})["model"] = model
+        self._check_model(i, model)
 
     def _check_model(self, i: int, model: int) -> None:
-        role = self._roles[i]
-        allowed = tuple(self.spec.dynamixel["servo_models"]) if role == dv.SERVO else dv.ROLE_MODELS[role]
-        if model not in allowed:
-            problem = f"{self._label(i)} is model {model}, expected a {role} ({', '.join(map(str, allowed))})"
-            if problem not in self._problems:
-                self._problems.append(problem)
+        problem = self.bus.model_problem(i, model)
+        if problem is not None and problem not in self._problems:
+            self._problems.append(problem)
 
     def _on_identity(self, i: int, packet: dxl.StatusPacket) -> bool:
         p = packet.params
@@ -267,27 +203,29 @@ class SoftArmDriver:
         self._written = set()
         self._rebooted = False
         self.state.startup_problem = "start-up in progress"
-        self._expect("Ping", self._all, self._on_ping, dxl.ping(dxl.BROADCAST_ID))
+        self.bus.ping(self._on_model, self._no_ping)
 
     def _reboot_if_alerted(self, now_ns: int) -> None:
         """A hardware error shuts a device down until it reboots; rebooting all is one packet."""
         if self.state.alert.any():
-            self._send(dxl.reboot(dxl.BROADCAST_ID))
+            self.bus.send(dxl.reboot(dxl.BROADCAST_ID))
             self._rebooted = True
             self.state.torque_on = False
 
     def _read_identity(self, now_ns: int) -> None:
-        packet = dxl.sync_read(dv.MODEL_NUMBER, dv.IDENTITY_BYTES, self._ids)
-        self._expect("model numbers", self._all, self._on_identity, packet)
+        self.bus.sync_read(
+            "model numbers", dv.MODEL_NUMBER, dv.IDENTITY_BYTES, self._on_identity, self._unanswered
+        )
 
     def _read_status(self, now_ns: int) -> None:
-        packet = dxl.sync_read(dv.STATUS_RETURN_LEVEL, dv.STATUS_BYTES, self._ids)
-        self._expect("status return levels", self._all, self._on_status, packet)
+        self.bus.sync_read(
+            "status return levels", dv.STATUS_RETURN_LEVEL, dv.STATUS_BYTES, self._on_status, self._unanswered
+        )
 
     def _read_probe_axis(self, now_ns: int) -> None:
         if self._pushes and self._probe is not None:
             packet = dxl.read(self._ids[self._probe], dv.PROBE_AXIS, 1)
-            self._expect("probe axis", [self._probe], self._on_axis, packet)
+            self.bus.expect("probe axis", [self._probe], self._on_axis, packet, self._unanswered)
 
     def _configure(self, now_ns: int) -> None:
         """Write what differs from the config, by broadcast (nothing answers); EEPROM needs torque off."""
@@ -313,16 +251,16 @@ class SoftArmDriver:
         out = b""
         eeprom = {i for i, _ in delays + axes}
         if eeprom and self.state.torque_on:
-            out += self._sync_write(dv.TORQUE_ENABLE, [(i, 0) for i in self._torqued if i in eeprom])
+            out += self.bus.sync_write(dv.TORQUE_ENABLE, [(i, 0) for i in self._torqued if i in eeprom])
         if delays:
-            out += self._sync_write(dv.RETURN_DELAY, delays)
+            out += self.bus.sync_write(dv.RETURN_DELAY, delays)
         if levels:
-            out += self._sync_write(dv.STATUS_RETURN_LEVEL, levels)
+            out += self.bus.sync_write(dv.STATUS_RETURN_LEVEL, levels)
         if axes:
-            out += self._sync_write(dv.PROBE_AXIS, axes)
+            out += self.bus.sync_write(dv.PROBE_AXIS, axes)
         self._written = {(i, "return_delay") for i, _ in delays} | {(i, "axis") for i, _ in axes}
         if out:
-            self._send(out)
+            self.bus.send(out)
 
     def _verify(self, now_ns: int) -> None:
         """Read back the EEPROM items written (a locked EEPROM refuses a broadcast write silently), and
@@ -350,7 +288,7 @@ class SoftArmDriver:
             return True
 
         items = [(self._ids[i], dv.PROBE_AXIS if what(i) == "axis" else dv.RETURN_DELAY, 1) for i in targets]
-        self._expect("the written items", targets, check, dxl.bulk_read(items))
+        self.bus.expect("the written items", targets, check, dxl.bulk_read(items), self._unanswered)
 
     def _enable(self, now_ns: int) -> None:
         """Goals where the winches are and chambers at 0, vents shut, torque on: running can begin."""
@@ -367,11 +305,11 @@ class SoftArmDriver:
         lo, hi = self._deg_range
         hold = [min(max(float(x), lo), hi) for x in state.hold_deg]
         out = self._goals([*hold, 0.0, 0.0, 0.0], 0.0)
-        out += self._sync_write(dv.VENT, [(i, 0) for i in self._valves])
-        out += self._sync_write(dv.TORQUE_ENABLE, [(i, 1) for i in self._driven])
-        self._send(out)
+        out += self.bus.sync_write(dv.VENT, [(i, 0) for i in self._valves])
+        out += self.bus.sync_write(dv.TORQUE_ENABLE, [(i, 1) for i in self._driven])
+        self.bus.send(out)
         state.torque_on = True
-        state.enabled_tick = self._tick
+        state.enabled_tick = self.bus.tick
         state.startup_problem = None
 
     # -- the Driver interface ---------------------------------------------------------------------------
@@ -381,25 +319,22 @@ class SoftArmDriver:
 
     def write(self, command: np.ndarray, supervised: np.ndarray, now_ns: int) -> None:
         """The tick's Sync Write (once every winch's angle is known) and Sync Read, in one port write."""
-        if self._line_busy:  # a start-up step's replies own the line this tick
-            self._line_busy = False
+        if not self.bus.cycle_free():  # a start-up step's replies own the line this tick
             return
         if self.state.angles_seen:
             probe_mm = float(supervised[3]) if self._pushes else 0.0
-            packet = self._goals(command.tolist(), probe_mm) + self._plan.request
+            self.bus.cycle(self._goals(command.tolist(), probe_mm))
         else:
-            packet = self._plan.request
-        self._send(packet)
-        self._sent = self._cyclic
+            self.bus.cycle()
 
     def safe(self, now_ns: int) -> None:
         """Open every chamber to air (Vent 1) on top of the Goal Pressure 0 the safe command writes."""
-        self._send(self._sync_write(dv.VENT, [(i, 1) for i in self._valves]))
+        self.bus.send(self.bus.sync_write(dv.VENT, [(i, 1) for i in self._valves]))
 
     def _release(self) -> None:
-        out = self._sync_write(dv.TORQUE_ENABLE, [(i, 0) for i in self._torqued])
-        out += self._sync_write(dv.VENT, [(i, 1) for i in self._valves])
-        self._send(out)
+        out = self.bus.sync_write(dv.TORQUE_ENABLE, [(i, 0) for i in self._torqued])
+        out += self.bus.sync_write(dv.VENT, [(i, 1) for i in self._valves])
+        self.bus.send(out)
         self.state.torque_on = False
 
     def estop(self, now_ns: int) -> None:
@@ -410,14 +345,4 @@ class SoftArmDriver:
         self._release()
 
     def counters(self) -> dict[str, Any]:
-        f = self.framer.counters
-        return {
-            "decoded": self.decoded,
-            "total_errors": self.error_replies + self.bad_replies + f.total_errors,
-            "error_replies": self.error_replies,
-            "bad_replies": self.bad_replies,
-            "stray_replies": self.stray,
-            "write_failures": self.write_failures,
-            "timeouts": {dev.name: n for dev, n in zip(self.devices, self.timeouts, strict=True)},
-            "framer": f.as_dict(),
-        }
+        return self.bus.counters()
