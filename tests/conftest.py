@@ -4,6 +4,7 @@ daemons with their control process for the control-channel tests."""
 from __future__ import annotations
 
 import itertools
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -12,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import settings
 
 from spinal.firmware_host.config import ControlConfig, DaemonConfig, load_config
 
@@ -20,6 +22,11 @@ FINGER_CONFIG = ROOT / "configs" / "finger.toml"
 TOKEN = "test-token-not-secret"
 COME_UP_S = 120.0  # a bound on waiting, not a timing claim: a loaded machine only makes it slower
 _channels = itertools.count()
+
+# CI (and `make mutation`) runs every property test on the same derandomized examples and replays nothing
+# from .hypothesis/: a failure there is the code's, reproducible, and pinned with @example once found.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if os.environ.get("CI") else "default"))
 
 
 @pytest.fixture
@@ -100,6 +107,13 @@ class LiveDaemon:
     def unix(self) -> Path:
         return self.control.unix_path
 
+    @property
+    def token(self) -> str:
+        """The daemon's own control token (a test may have given it another than TOKEN)."""
+        from spinal.firmware_host.control.process import control_token
+
+        return control_token(self.daemon.config)
+
     def client(self, token: str | None = TOKEN, timeout: float = 30.0) -> Any:
         from spinal.firmware_host.control.protocol import ControlClient
 
@@ -131,7 +145,7 @@ class LiveDaemon:
                 return until()
             for run, state in zip(self.daemon.rigs, states, strict=True):
                 if state == "SAFE" or state == "ESTOP" or (state == "IDLE" and arm_idle):
-                    with self.client() as c:
+                    with self.client(self.token) as c:
                         if state == "ESTOP":
                             c.call("disarm", rig=run.name)
                         c.call("arm", rig=run.name)

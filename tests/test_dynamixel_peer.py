@@ -12,7 +12,7 @@ from collections.abc import Iterator
 
 import dynamixel_sdk as sdk
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from spinal.device_sim.pty_link import PtyLink
@@ -158,13 +158,61 @@ def test_sdk_group_bulk_packets_equal_ours() -> None:
     assert bytes(port.sent) == dxl.bulk_write([(1, 64, b"\x01"), (12, 116, (1500).to_bytes(4, "little"))])
 
 
-def sdk_round_trip(dxl_id: int, error: int, params: bytes) -> bytes:
-    """The parameters the SDK gets back from its own stuffing of a status (addStuffing, removeStuffing)."""
-    body = bytes((dxl.STATUS, error)) + params
-    stuffed = PH.addStuffing([*unstuffed_packet(dxl_id, body)])
-    return bytes(PH.removeStuffing(stuffed)[9 : 9 + len(params)])
+class _ReadsAsArrived(list):
+    """A packet the SDK compacts in place while each of its reads sees the bytes as they arrived."""
+
+    def __init__(self, packet: bytes) -> None:
+        super().__init__(packet)
+        self._arrived = bytes(packet)
+
+    def __getitem__(self, index):  # type: ignore[no-untyped-def]
+        return self._arrived[index]
 
 
+def sdk_unstuffed_as_arrived(raw: bytes) -> list[int]:
+    """The SDK's removeStuffing of `raw` had it not read bytes it had already overwritten."""
+    return list(PH.removeStuffing(_ReadsAsArrived(raw)))  # list() reads what it wrote
+
+
+def sdk_length(packet: list[int] | bytes) -> int:
+    return packet[dxl.PREFIX_BYTES - 2] | packet[dxl.PREFIX_BYTES - 1] << 8
+
+
+def sdk_params(packet: list[int]) -> bytes:
+    """A status's parameters as the SDK hands them on: its length field says how many."""
+    return bytes(packet[9 : 9 + sdk_length(packet) - 4])
+
+
+def sdk_drops_a_false_fd(raw: bytes) -> bool:
+    """Whether dynamixel-sdk 4.1.0's removeStuffing drops a byte of `raw` that is no stuffing (its bug).
+
+    It compacts the packet in place while its look-back still reads two bytes behind: after exactly one
+    removal that byte has been overwritten with the one after it, so any later FF FD FD reads as
+    FF FF FD FD and loses its FD (the last FD may be the CRC's first byte). From a second removal on,
+    the look-back is behind the writes again and reads true.
+    """
+    removed: int | None = None
+    for j in range(dxl.PREFIX_BYTES, dxl.PREFIX_BYTES + sdk_length(raw) - 2):  # as its loop: CRC aside
+        if raw[j - 2 : j + 2] == b"\xff\xff\xfd\xfd":
+            if removed is not None:
+                return False
+            removed = j
+        elif removed is not None and j >= removed + 2 and raw[j - 1 : j + 2] == b"\xff\xfd\xfd":
+            return True
+    return False
+
+
+# FF FF FD FF FD FD stuffs to FF FF FD FD FF FD FD: after the stuffing FD goes, the SDK sees FF FF FD FD
+# in FF FD FD too (the example Hypothesis found). In the second, FF FF FD 7D FF FD from id 2, the CRC's
+# first byte is FD: the look-ahead reads it, and the parameters' last FD is lost.
+SDK_LOSES_A_BYTE = [
+    (1, 0, [0xFF, 0xFF, 0xFD, 0xFF, 0xFD, 0xFD]),
+    (2, 0, [0xFF, 0xFF, 0xFD, 0x7D, 0xFF, 0xFD]),
+]
+
+
+@example(*SDK_LOSES_A_BYTE[0])
+@example(*SDK_LOSES_A_BYTE[1])
 @settings(max_examples=150, deadline=None)
 @given(ids, st.integers(0, 0xFF), data | st.just([]))
 def test_our_status_parses_in_sdk(dxl_id: int, error: int, params: list[int]) -> None:
@@ -176,9 +224,13 @@ def test_our_status_parses_in_sdk(dxl_id: int, error: int, params: list[int]) ->
     assert result == sdk.COMM_SUCCESS
     assert rx[4] == dxl_id
     assert rx[8] == error
-    # The SDK gets back what it gets back from its own packet: the parameters, except where its
-    # removeStuffing loses a byte (below).
-    assert bytes(rx[9 : 9 + len(params)]) == sdk_round_trip(dxl_id, error, bytes(params))
+    # The SDK's own removeStuffing, reading the packet as it arrived, gives back exactly our parameters.
+    assert sdk_params(sdk_unstuffed_as_arrived(ours)) == bytes(params)
+    # Run in place, as rxPacket runs it, it does too, except where its bug drops one FD.
+    if sdk_drops_a_false_fd(ours):
+        assert sdk_length(rx) == len(params) + 4 - 1
+    else:
+        assert sdk_params(rx) == bytes(params)
 
 
 def test_sdk_remove_stuffing_loses_a_byte_on_its_own_packets() -> None:
@@ -186,8 +238,15 @@ def test_sdk_remove_stuffing_loses_a_byte_on_its_own_packets() -> None:
     # the bytes behind it, so FF FF FD FD FF FD FD (stuffed FF FF FD FF FD FD) loses its last FD.
     params = bytes.fromhex("ff ff fd ff fd fd")
     assert dxl.stuff(params) == bytes.fromhex("ff ff fd fd ff fd fd")
-    assert dxl.decode(dxl.encode_status(1, 0, params)) == dxl.StatusPacket(1, 0, params)
-    assert sdk_round_trip(1, 0, params) != params
+    raw = dxl.encode_status(1, 0, params)
+    assert dxl.decode(raw) == dxl.StatusPacket(1, 0, params)
+    assert sdk_drops_a_false_fd(raw)
+    own = PH.addStuffing([*unstuffed_packet(1, bytes((dxl.STATUS, 0)) + params)])
+    assert bytes(own[:-2]) == raw[:-2], "the SDK's own stuffing of it"
+    rx, result = PH.rxPacket(MemoryPort(raw), False)
+    assert result == sdk.COMM_SUCCESS
+    assert sdk_params(rx) == bytes.fromhex("ff ff fd ff fd")
+    assert sdk_params(sdk_unstuffed_as_arrived(raw)) == params
 
 
 def test_sdk_rejects_our_corrupted_status() -> None:
