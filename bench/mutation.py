@@ -1,0 +1,186 @@
+"""`make mutation`: mutmut 3 over the safety modules of bench/mutation.toml, one module at a time.
+
+mutmut copies the sources into mutants/ and names each mutant by its file's path, which must then be
+the module's import name; this repository maps its layer folders onto `spinal.*` (setup.py's
+package_dir), so each module runs in a staging tree laid out as the installed package
+(build/mutation/<module>/spinal/<layer>/...), with the tests and configs beside it. Each mutant runs
+only the tests (of the module's files) that call the function it changed, with Hypothesis on the
+derandomized "ci" profile. Prints the score, every survivor's diff, and the time each module took.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "bench" / "mutation.toml"
+STAGE = ROOT / "build" / "mutation"
+LAYERS = ("rt", "firmware_host", "policies", "device_sim", "tools")
+COPIED = ("tests", "configs", "docs", "README.md", "LICENSE")
+KILLED = {1, 3, 36, -24, 24, 152, 255, -9, -11, 37}  # a failing test, a timeout, a crash
+SURVIVED = {0: "survived", 33: "no test reaches it", 5: "no test reaches it", None: "not run (budget)"}
+
+
+@dataclass
+class Module:
+    name: str
+    paths: list[str]
+    tests: list[str]
+    budget_s: float
+    later: bool
+
+
+def modules() -> dict[str, Module]:
+    table = tomllib.loads(CONFIG.read_text())
+    return {
+        name: Module(name, v["paths"], v["tests"], float(v.get("budget_s", 1800)), bool(v.get("later")))
+        for name, v in table.items()
+    }
+
+
+def package_path(path: str) -> str:
+    """A repository path as it lies in the installed package: firmware_host/x.py -> spinal/firmware_host/x.py."""
+    return path if path.startswith("spinal/") else f"spinal/{path}"
+
+
+def stage(module: Module) -> Path:
+    """A fresh tree in which `spinal` is a plain package, with mutmut's config for this module."""
+    where = STAGE / module.name
+    shutil.rmtree(where, ignore_errors=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis")
+    shutil.copytree(ROOT / "spinal", where / "spinal", ignore=ignore)
+    for layer in LAYERS:
+        shutil.copytree(ROOT / layer, where / "spinal" / layer, ignore=ignore)
+    for name in COPIED:
+        src = ROOT / name
+        if src.is_dir():
+            shutil.copytree(src, where / name, ignore=ignore)
+        elif src.exists():
+            shutil.copy2(src, where / name)
+    only_paths = [package_path(p) for p in module.paths]
+    tests = [t for t in module.tests if (ROOT / t.split("::")[0]).exists()]
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    pyproject += "\n[tool.mutmut]\n" + "\n".join(
+        [
+            # Only the mutated files are mutmut's sources; the rest of the package is copied beside them.
+            f"source_paths = {json.dumps(only_paths)}",
+            f"also_copy = {json.dumps(['spinal', *(n for n in COPIED if (ROOT / n).exists())])}",
+            f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
+            'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]',
+            "use_git_change_detection = false",
+            "timeout_multiplier = 10.0",
+        ]
+    )
+    (where / "pyproject.toml").write_text(pyproject + "\n")
+    return where
+
+
+def results(where: Path) -> dict[str, int | None]:
+    """mutant name -> mutmut's exit code for it, from the meta files mutmut leaves in mutants/."""
+    out: dict[str, int | None] = {}
+    for meta in sorted((where / "mutants").rglob("*.meta")):
+        out.update(json.loads(meta.read_text())["exit_code_by_key"])
+    return out
+
+
+def show(where: Path, mutant: str, env: dict[str, str]) -> str:
+    done = subprocess.run(
+        [str(Path(sys.executable).with_name("mutmut")), "show", mutant],
+        cwd=where,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    return done.stdout.strip()
+
+
+def run(module: Module, max_children: int) -> dict[str, object]:
+    where = stage(module)
+    env = {
+        **os.environ,
+        "HYPOTHESIS_PROFILE": "ci",
+        # Subprocesses the tests start (the control process, the CLI) import the mutants too.
+        "PYTHONPATH": str(where / "mutants"),
+    }
+    # It must exist before Python starts: a missing folder on the path is cached as having nothing.
+    (where / "mutants").mkdir()
+    mutmut = str(Path(sys.executable).with_name("mutmut"))
+    started = time.monotonic()
+    log = where / "mutmut.log"
+    with log.open("w") as out:
+        try:
+            rc = subprocess.run(
+                [mutmut, "run", "--max-children", str(max_children)],
+                cwd=where,
+                env=env,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                timeout=module.budget_s,
+            ).returncode
+        except subprocess.TimeoutExpired:
+            rc = None
+    wall_s = time.monotonic() - started
+    codes = results(where)
+    killed = sorted(k for k, c in codes.items() if c in KILLED)
+    survivors = {k: SURVIVED.get(c, f"exit {c}") for k, c in codes.items() if c not in KILLED}
+    return {
+        "module": module.name,
+        "rc": rc,
+        "wall_s": round(wall_s, 1),
+        "total": len(codes),
+        "killed": len(killed),
+        "survivors": {k: {"why": why, "diff": show(where, k, env)} for k, why in sorted(survivors.items())},
+        "log": str(log),
+    }
+
+
+def report(result: dict[str, object]) -> None:
+    total, killed = int(result["total"]), int(result["killed"])  # type: ignore[arg-type]
+    score = 100.0 * killed / total if total else 0.0
+    rc = result["rc"]
+    ended = "budget spent" if rc is None else f"mutmut rc {rc}"
+    print(f"{result['module']}: {killed}/{total} killed ({score:.1f} %) in {result['wall_s']} s ({ended})")
+    for name, s in result["survivors"].items():  # type: ignore[union-attr]
+        print(f"  {s['why']}: {name}")
+        for line in s["diff"].splitlines():
+            if line.startswith(("+", "-")) and not line.startswith(("+++", "---")):
+                print(f"      {line}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    known = modules()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", help=f"modules (default: all not marked later): {', '.join(known)}")
+    parser.add_argument("--max-children", type=int, default=1, help="mutants run at once (default 1)")
+    parser.add_argument("--json", type=Path, help="also write the results here")
+    args = parser.parse_args(argv)
+    unknown = [n for n in args.names if n not in known]
+    if unknown:
+        parser.error(f"unknown module {unknown[0]!r}; known: {', '.join(known)}")
+    chosen = [known[n] for n in args.names] or [m for m in known.values() if not m.later]
+    out = []
+    for module in chosen:
+        result = run(module, args.max_children)
+        report(result)
+        out.append(result)
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1) + "\n")
+    total = sum(int(r["total"]) for r in out)  # type: ignore[arg-type]
+    killed = sum(int(r["killed"]) for r in out)  # type: ignore[arg-type]
+    if total:
+        print(f"all: {killed}/{total} killed ({100.0 * killed / total:.1f} %)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
