@@ -51,7 +51,11 @@ def test_ray_matches_local(local_run: pi2.TrainingResult) -> None:
 def test_task_seeds_depend_on_trial_stream_and_index_only() -> None:
     seeds = {task_seed(5, t, s, i) for t in range(3) for s in (EXPLORE, EVALUATE) for i in range(10)}
     assert len(seeds) == 60
-    assert task_seed(5, 1, EXPLORE, 2) == task_seed(5, 1, EXPLORE, 2)
+    # Known answers: numpy's SeedSequence promises the same stream on every machine and numpy version,
+    # so every backend, worker and later rerun draws these seeds for these rollouts.
+    assert task_seed(5, 1, EXPLORE, 2) == 104331856019241716
+    assert task_seed(5, 1, EVALUATE, 2) == 5560030111273410699
+    assert task_seed(0, 0, EXPLORE, 0) == 7896617691693857887
     assert all(0 <= s < 2**63 for s in seeds)
 
 

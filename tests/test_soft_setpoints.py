@@ -82,10 +82,18 @@ def test_a_table_that_does_not_fit_the_actions_is_refused() -> None:
 
 
 def test_the_default_is_configuration_one_and_reproducible() -> None:
-    assert default_policy() == default_policy()
+    # Seed 002's configuration I (V-B 1) as the table it is: T2, T3 released to 30° at 1 s, then P1 from
+    # 0.9 to 1.7 bar in 0.2 bar steps a second (the file's bytes are the shipped .spol's: test_soft_config).
+    assert default_steps() == [
+        (0.0, (0.0, 0.0, 0.0, 0.9, 0.9, 0.9)),
+        (1.0, (0.0, 30.0, 30.0, 0.9, 0.9, 0.9)),
+        (2.0, (0.0, 30.0, 30.0, 1.1, 0.9, 0.9)),
+        (3.0, (0.0, 30.0, 30.0, 1.3, 0.9, 0.9)),
+        (4.0, (0.0, 30.0, 30.0, 1.5, 0.9, 0.9)),
+        (5.0, (0.0, 30.0, 30.0, 1.7, 0.9, 0.9)),
+    ]
     b = unpack_bundle(default_policy())
     assert b.manifest.rig == "soft_arm" and b.manifest.kind == "setpoints" and b.manifest.observations == ()
     got = outputs(build_policy(b), range(0, 400))
     assert got[:, 0].max() == 0.0 and got[-1, 1] == got[-1, 2] == 30.0  # T2, T3 released around P1
     assert sorted(set(got[:, 3])) == [0.9, 1.1, 1.3, 1.5, 1.7] and (got[:, 4:] == 0.9).all()
-    assert len(default_steps()) == 6
