@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.spinal-installed
 
-.PHONY: run test test-slow lint bench bench-quick docs clean
+.PHONY: run test test-slow lint bench bench-quick docs clean mutation
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,8 +30,15 @@ bench: $(STAMP)
 bench-quick: $(STAMP)
 	$(BIN)/python bench/run_all.py --quick
 
+# Mutation testing of the safety modules (bench/mutation/modules.toml), one module at a time, each mutant against
+# only the tests that reach it: `make mutation` (all but those marked later), `make mutation MODULES=sequencer`.
+MODULES ?=
+mutation: $(STAMP)
+	$(BIN)/mutmut --version >/dev/null 2>&1 || $(BIN)/pip install --quiet 'mutmut==3.8.1'
+	nice -n 15 $(BIN)/python bench/mutation/run.py $(MODULES) --json build/mutation/results.json
+
 docs: $(STAMP)
 	$(BIN)/spinal config reference --out docs/config.md
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+	rm -rf $(VENV) out build/mutation .pytest_cache .ruff_cache

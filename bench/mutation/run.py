@@ -1,4 +1,4 @@
-"""`make mutation`: mutmut 3 over the safety modules of bench/mutation.toml, one module at a time.
+"""`make mutation`: mutmut 3 over the safety modules of bench/mutation/modules.toml, one module at a time.
 
 mutmut copies the sources into mutants/ and names each mutant by its file's path, which must then be
 the module's import name; this repository maps its layer folders onto `spinal.*` (setup.py's
@@ -21,8 +21,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / "bench" / "mutation.toml"
+ROOT = Path(__file__).resolve().parents[2]
+CONFIG = Path(__file__).with_name("modules.toml")
 STAGE = ROOT / "build" / "mutation"
 LAYERS = ("rt", "firmware_host", "policies", "device_sim", "tools")
 COPIED = ("tests", "configs", "docs", "README.md", "LICENSE")
@@ -48,7 +48,7 @@ def modules() -> dict[str, Module]:
 
 
 def package_path(path: str) -> str:
-    """A repository path as it lies in the installed package: firmware_host/x.py -> spinal/firmware_host/x.py."""
+    """A repository path as it lies in the package: firmware_host/x.py -> spinal/firmware_host/x.py."""
     return path if path.startswith("spinal/") else f"spinal/{path}"
 
 
@@ -160,7 +160,7 @@ def report(result: dict[str, object]) -> None:
 def main(argv: list[str] | None = None) -> int:
     known = modules()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("names", nargs="*", help=f"modules (default: all not marked later): {', '.join(known)}")
+    parser.add_argument("names", nargs="*", help=f"default: all not marked later: {' '.join(known)}")
     parser.add_argument("--max-children", type=int, default=1, help="mutants run at once (default 1)")
     parser.add_argument("--json", type=Path, help="also write the results here")
     args = parser.parse_args(argv)
@@ -174,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         report(result)
         out.append(result)
     if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(out, indent=1) + "\n")
     total = sum(int(r["total"]) for r in out)  # type: ignore[arg-type]
     killed = sum(int(r["killed"]) for r in out)  # type: ignore[arg-type]
