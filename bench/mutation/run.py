@@ -92,16 +92,27 @@ def results(where: Path) -> dict[str, int | None]:
     return out
 
 
-def show(where: Path, mutant: str, env: dict[str, str]) -> str:
+# One process for every survivor's diff (`mutmut show` would start one each).
+_DIFFS = """
+import json, sys
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+print(json.dumps({name: get_diff_for_mutant(name) for name in json.load(sys.stdin)}))
+"""
+
+
+def diffs(where: Path, names: list[str], env: dict[str, str]) -> dict[str, str]:
+    if not names:
+        return {}
     done = subprocess.run(
-        [str(Path(sys.executable).with_name("mutmut")), "show", mutant],
+        [sys.executable, "-c", _DIFFS],
         cwd=where,
         env=env,
+        input=json.dumps(names),
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=600,
     )
-    return done.stdout.strip()
+    return json.loads(done.stdout) if done.returncode == 0 else dict.fromkeys(names, done.stderr[-500:])
 
 
 def run(module: Module, max_children: int) -> dict[str, object]:
@@ -133,13 +144,14 @@ def run(module: Module, max_children: int) -> dict[str, object]:
     codes = results(where)
     killed = sorted(k for k, c in codes.items() if c in KILLED)
     survivors = {k: SURVIVED.get(c, f"exit {c}") for k, c in codes.items() if c not in KILLED}
+    diff = diffs(where, sorted(survivors), env)
     return {
         "module": module.name,
         "rc": rc,
         "wall_s": round(wall_s, 1),
         "total": len(codes),
         "killed": len(killed),
-        "survivors": {k: {"why": why, "diff": show(where, k, env)} for k, why in sorted(survivors.items())},
+        "survivors": {k: {"why": why, "diff": diff.get(k, "")} for k, why in sorted(survivors.items())},
         "log": str(log),
     }
 
