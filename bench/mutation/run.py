@@ -67,20 +67,22 @@ def stage(module: Module) -> Path:
         elif src.exists():
             shutil.copy2(src, where / name)
     only_paths = [package_path(p) for p in module.paths]
+    also = ["spinal", "mutation_fastest_first.py", *(n for n in COPIED if (ROOT / n).exists())]
     tests = [t for t in module.tests if (ROOT / t.split("::")[0]).exists()]
     pyproject = (ROOT / "pyproject.toml").read_text()
     pyproject += "\n[tool.mutmut]\n" + "\n".join(
         [
             # Only the mutated files are mutmut's sources; the rest of the package is copied beside them.
             f"source_paths = {json.dumps(only_paths)}",
-            f"also_copy = {json.dumps(['spinal', *(n for n in COPIED if (ROOT / n).exists())])}",
+            f"also_copy = {json.dumps(also)}",
             f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
-            'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]',
+            'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-p", "mutation_fastest_first"]',
             "use_git_change_detection = false",
             "timeout_multiplier = 10.0",
         ]
     )
     (where / "pyproject.toml").write_text(pyproject + "\n")
+    shutil.copy2(Path(__file__).with_name("fastest_first.py"), where / "mutation_fastest_first.py")
     return where
 
 
