@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import settings
+from hypothesis import HealthCheck, settings
 
 from spinal.firmware_host.config import ControlConfig, DaemonConfig, load_config
 
@@ -25,7 +25,15 @@ _channels = itertools.count()
 
 # CI (and `make mutation`) runs every property test on the same derandomized examples and replays nothing
 # from .hypothesis/: a failure there is the code's, reproducible, and pinned with @example once found.
-settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+# Nor may the machine's load fail one: no per-example deadline, no too-slow health check.
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    database=None,
+    print_blob=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if os.environ.get("CI") else "default"))
 
 
