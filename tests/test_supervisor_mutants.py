@@ -21,6 +21,8 @@ def test_transition_record_is_the_summary_entry() -> None:
     assert tr.as_dict(600_000_000_000)["t_s"] == 3000.0
     # Microseconds: rounded to 6 decimals, not 7.
     assert Transition(0, 1_234_567, S.IDLE, S.ARMING, "").as_dict()["t_s"] == 0.001235
+    # Times count from 0 by default: 1,500 ns rounds up to 2 µs, 1,499 ns down to 1 µs.
+    assert Transition(0, 1_500, S.IDLE, S.ARMING, "").as_dict()["t_s"] == 0.000002
 
 
 def test_summary_is_every_transition_from_the_runs_start() -> None:
@@ -31,6 +33,9 @@ def test_summary_is_every_transition_from_the_runs_start() -> None:
     assert [t.tick for t in sup.transitions] == [3, 5, 9]
     assert sup.transitions[-1].cause == "operator"
     assert sup.summary() == [t.as_dict() for t in sup.transitions]
+    edge = Supervisor()
+    edge.transition(S.ARMING, "at 1,500 ns", 0, 1_500)
+    assert edge.summary()[0]["t_s"] == 0.000002
     assert [e["t_s"] for e in sup.summary()] == [2.0, 2.5, 4.0]
     assert [e["t_s"] for e in sup.summary(1_000_000_000)] == [1.0, 1.5, 3.0]
 
