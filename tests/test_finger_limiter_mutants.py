@@ -1,14 +1,20 @@
-"""The finger limiter's rules that no other test drives (mutants of rigs/finger/limiter.py the rest of
-the suite let through): a stale Iq, which only exists when the boards broadcast Get_Iq (iq_hz > 0)."""
+"""The finger limiter's rules that no other test drove (mutants of rigs/finger/limiter.py the rest of
+the suite let through): a stale Iq, which only exists when the boards broadcast Get_Iq (iq_hz > 0);
+each rule's bound and the figures its cause gives; an envelope's maximum walked all the way."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from lockstep_util import at, rig, run, with_section
+from test_supervisor import PERIOD as PERIOD_NS
+from test_supervisor import Bench, finger_spec
 
 from spinal.device_sim.lockstep import Lockstep
 from spinal.firmware_host.config import DaemonConfig
 from spinal.firmware_host.protocols import cansimple as cs
+from spinal.firmware_host.rigs.finger.state import TendonState
 from spinal.firmware_host.supervisor import SafetyState
 from spinal.rt.telemetry import read_telemetry
 
@@ -50,3 +56,107 @@ def test_a_board_that_never_sends_iq_never_arms(finger_config: DaemonConfig) -> 
     moves = rig(summary)["safety_transitions"]
     assert "RUNNING" not in [t["to"] for t in moves]
     assert [t["cause"] for t in moves if t["to"] == "SAFE"] == ["arming timed out: LUM Iq never received"]
+
+
+# --- each rule's bound and message, on a hand-filled state (as test_supervisor's Bench) ------------
+
+NOW = 2_000_000_000
+ENCODER_LIMIT = int((2.0 + 0.5) * PERIOD_NS)  # encoder_max_age_periods + half a period of jitter
+HEARTBEAT_LIMIT = 100_000_000
+IQ_LIMIT = int(2.5 / IQ_HZ * 1e9)
+
+
+def bench_with_iq() -> Bench:
+    spec = finger_spec()
+    b = Bench(replace(spec, boards={**spec.boards, "iq_hz": IQ_HZ}))
+    b.fresh(NOW)
+    b.state.iq_stamp_ns[:] = [NOW] * 6
+    return b
+
+
+def first_cause(b: Bench) -> str | None:
+    return b.limiter.check(NOW)
+
+
+def test_every_rule_at_its_bound_passes_and_leaves_the_cause_to_the_next() -> None:
+    """An age exactly at its limit, a length exactly at the window's edge, is allowed: with a later rule
+    broken as well, the cause named is the later rule's."""
+    later_rules = {
+        "encoder": (lambda s: s.encoder_stamp_ns.__setitem__(2, NOW - ENCODER_LIMIT), "heartbeat"),
+        "heartbeat": (lambda s: s.heartbeat_stamp_ns.__setitem__(2, NOW - HEARTBEAT_LIMIT), "Iq"),
+        "Iq": (lambda s: s.iq_stamp_ns.__setitem__(2, NOW - IQ_LIMIT), "axis error"),
+        "excursion low": (lambda s: s.length_m.__setitem__(2, -0.030), "frozen"),
+        "excursion high": (lambda s: s.length_m.__setitem__(2, 0.030), "frozen"),
+    }
+    breaks = {
+        "heartbeat": lambda s: s.heartbeat_stamp_ns.__setitem__(4, NOW - HEARTBEAT_LIMIT - 1),
+        "Iq": lambda s: s.iq_stamp_ns.__setitem__(4, NOW - IQ_LIMIT - 1),
+        "axis error": lambda s: s.axis_error.__setitem__(4, int(cs.AxisError.DRV_FAULT)),
+        "frozen": lambda s: freeze(s, 4),
+    }
+    for at_bound, (set_bound, later) in later_rules.items():
+        b = bench_with_iq()
+        set_bound(b.state)
+        assert first_cause(b) is None, at_bound
+        breaks[later](b.state)
+        cause = first_cause(b)
+        assert cause is not None and cause.startswith(f"{b.spec.names[4]} "), (at_bound, cause)
+        assert later in cause, (at_bound, cause)
+
+
+def freeze(s: TendonState, i: int) -> None:
+    s.same_frames[i] = 40
+    s.cmd_lo[i], s.cmd_hi[i] = 300.0, 900.0
+
+
+def test_each_cause_names_the_tendon_and_its_figures() -> None:
+    b = bench_with_iq()
+    b.state.encoder_stamp_ns[1] = NOW - 12_600_000
+    assert first_cause(b) == "FDS encoder stale: 12.6 ms old > 12.5 ms"
+    b = bench_with_iq()
+    b.state.heartbeat_stamp_ns[3] = NOW - 150_400_000
+    assert first_cause(b) == "RI heartbeat lost: 150 ms old"
+    b = bench_with_iq()
+    b.state.iq_stamp_ns[0] = NOW - 13_000_000
+    assert first_cause(b) == "FDP Iq stale: 13.0 ms old"
+    b = bench_with_iq()
+    b.state.axis_state[5] = int(cs.AxisState.IDLE)
+    assert first_cause(b) == "LUM axis left closed loop: state IDLE"
+    b = bench_with_iq()
+    b.state.length_m[2] = 0.0305
+    assert first_cause(b) == "EI excursion 30.50 mm outside [-30.0, 30.0] mm"
+
+
+def test_an_envelope_narrowing_only_the_maximum_is_walked_all_the_way() -> None:
+    spec = finger_spec()
+    b = Bench(spec)
+    req = np.full(6, 1800.0)
+    outs = []
+    for tick in range(12):
+        b.fresh(tick * PERIOD_NS)
+        outs.append(b.command(req, tick, tick * PERIOD_NS))
+    b.limiter.set_envelope(spec.envelope_limits({"*": {"max": 1000.0}}), running=True)
+    for tick in range(12, 30):
+        b.fresh(tick * PERIOD_NS)
+        outs.append(b.command(req, tick, tick * PERIOD_NS))
+    got = np.array(outs)
+    assert got[11].tolist() == [1800.0] * 6
+    assert np.abs(np.diff(got, axis=0)).max() <= 200.0
+    assert got[-10:].tolist() == [[1000.0] * 6] * 10, "the new maximum reached, and held"
+
+
+def test_a_walk_ends_at_the_new_envelopes_slew() -> None:
+    """From a slow envelope to a faster one while running: the walk goes at the slower slew, and the
+    faster one applies once the limits are reached."""
+    spec = finger_spec()
+    b = Bench(spec)
+    b.limiter.set_envelope(spec.envelope_limits({"*": {"max": 1500.0, "slew_per_tick": 50.0}}), running=False)
+    b.limiter.start_running(0)
+    b.limiter.set_envelope(spec.envelope_limits({"*": {"max": 1300.0, "slew_per_tick": 150.0}}), running=True)
+    assert (b.limiter.slew == 50.0).all()
+    for tick in range(8):
+        b.fresh(tick * PERIOD_NS)
+        b.command(np.full(6, 250.0), tick, tick * PERIOD_NS)
+    assert (b.limiter.hi == 1300.0).all() and (b.limiter.slew == 150.0).all()
+    b.fresh(8 * PERIOD_NS)
+    assert b.command(np.full(6, 1800.0), 8, 8 * PERIOD_NS).tolist() == [400.0] * 6
