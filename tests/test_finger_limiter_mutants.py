@@ -160,3 +160,15 @@ def test_a_walk_ends_at_the_new_envelopes_slew() -> None:
     assert (b.limiter.hi == 1300.0).all() and (b.limiter.slew == 150.0).all()
     b.fresh(8 * PERIOD_NS)
     assert b.command(np.full(6, 1800.0), 8, 8 * PERIOD_NS).tolist() == [400.0] * 6
+
+
+def test_a_frozen_encoder_at_exactly_the_frame_count_and_the_change() -> None:
+    b = bench_with_iq()
+    b.state.same_frames[3] = 40
+    b.state.cmd_lo[3], b.state.cmd_hi[3] = 300.0, 400.0
+    expected = "RI encoder frozen: 40 identical estimates while its command moved from 300 to 400 mA"
+    assert first_cause(b) == expected
+    b.state.cmd_hi[3] = 399.5
+    assert first_cause(b) is None, "a command that moved less than 100 mA proves nothing"
+    b.state.cmd_hi[3], b.state.same_frames[3] = 400.0, 39
+    assert first_cause(b) is None
