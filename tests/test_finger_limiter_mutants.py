@@ -172,3 +172,28 @@ def test_a_frozen_encoder_at_exactly_the_frame_count_and_the_change() -> None:
     assert first_cause(b) is None, "a command that moved less than 100 mA proves nothing"
     b.state.cmd_hi[3], b.state.same_frames[3] = 400.0, 39
     assert first_cause(b) is None
+
+
+def test_a_walk_goes_at_the_slower_of_the_two_slews() -> None:
+    spec = finger_spec()
+    b = Bench(spec)
+    req = np.full(6, 1800.0)
+    for tick in range(12):
+        b.fresh(tick * PERIOD_NS)
+        b.command(req, tick, tick * PERIOD_NS)
+    b.limiter.set_envelope(spec.envelope_limits({"*": {"max": 1000.0, "slew_per_tick": 50.0}}), running=True)
+    outs = []
+    for tick in range(12, 40):
+        b.fresh(tick * PERIOD_NS)
+        outs.append(b.command(req, tick, tick * PERIOD_NS))
+    steps = -np.diff(np.array(outs)[:, 0])
+    assert steps[:15].tolist() == [50.0] * 15, "walked down at the new envelope's 50 mA a tick"
+
+
+def test_an_overflowing_sum_is_refused_with_its_cause() -> None:
+    b = Bench()
+    b.fresh(0)
+    with np.errstate(over="ignore"):  # numpy's own sum overflows: that is the point
+        b.command(np.full(6, 1e308), 0, 0)
+    assert b.sup.state == SafetyState.SAFE
+    assert b.sup.transitions[-1].cause == "policy output overflows (sum of currents is not finite)"
