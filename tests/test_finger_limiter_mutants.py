@@ -197,3 +197,21 @@ def test_an_overflowing_sum_is_refused_with_its_cause() -> None:
         b.command(np.full(6, 1e308), 0, 0)
     assert b.sup.state == SafetyState.SAFE
     assert b.sup.transitions[-1].cause == "policy output overflows (sum of currents is not finite)"
+
+
+def test_a_healthy_state_at_every_bound_takes_the_one_combined_test() -> None:
+    """The rules are worked through one by one only when the combined test fails (the loop's budget
+    counts on it): at every bound at once it must pass on its own."""
+    b = bench_with_iq()
+    s = b.state
+    s.encoder_stamp_ns[0] = NOW - ENCODER_LIMIT
+    s.heartbeat_stamp_ns[1] = NOW - HEARTBEAT_LIMIT
+    s.iq_stamp_ns[2] = NOW - IQ_LIMIT
+    s.length_m[3], s.length_m[4] = -0.030, 0.030
+    s.same_frames[5] = 39
+
+    def walked(*args: object) -> None:
+        raise AssertionError("the per-rule walk ran on a healthy state")
+
+    b.limiter._first_fault = walked  # type: ignore[method-assign]
+    assert b.limiter.check(NOW) is None
