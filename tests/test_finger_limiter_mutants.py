@@ -4,16 +4,20 @@ each rule's bound and the figures its cause gives; an envelope's maximum walked 
 
 from __future__ import annotations
 
+import math
+import sys
 from dataclasses import replace
 
 import numpy as np
+from conftest import ROOT
 from lockstep_util import at, rig, run, with_section
 from test_supervisor import PERIOD as PERIOD_NS
 from test_supervisor import Bench, finger_spec
 
 from spinal.device_sim.lockstep import Lockstep
-from spinal.firmware_host.config import DaemonConfig
+from spinal.firmware_host.config import DaemonConfig, load_config
 from spinal.firmware_host.protocols import cansimple as cs
+from spinal.firmware_host.rigs.finger.spec import FingerSpec
 from spinal.firmware_host.rigs.finger.state import TendonState
 from spinal.firmware_host.supervisor import SafetyState
 from spinal.rt.telemetry import read_telemetry
@@ -215,3 +219,33 @@ def test_a_healthy_state_at_every_bound_takes_the_one_combined_test() -> None:
 
     b.limiter._first_fault = walked  # type: ignore[method-assign]
     assert b.limiter.check(NOW) is None
+
+
+def test_long_timeouts_are_exact_to_the_nanosecond() -> None:
+    """A 10 s heartbeat timeout and a 0.5 Hz Get_Iq (a 5 s Iq limit): one nanosecond past either latches."""
+    spec = finger_spec(heartbeat_timeout_s=10.0)
+    b = Bench(replace(spec, boards={**spec.boards, "iq_hz": 0.5}))
+    now = 20_000_000_000
+    b.fresh(now)
+    b.state.iq_stamp_ns[:] = [now - 5_000_000_000] * 6
+    b.state.heartbeat_stamp_ns[2] = now - 10_000_000_000
+    assert b.limiter.check(now) is None
+    b.state.iq_stamp_ns[4] = now - 5_000_000_001
+    assert b.limiter.check(now) == f"{b.spec.names[4]} Iq stale: 5000.0 ms old"
+    b.state.heartbeat_stamp_ns[2] = now - 10_000_000_001
+    assert b.limiter.check(now) == f"{b.spec.names[2]} heartbeat lost: 10000 ms old"
+
+
+def test_the_hands_request_whose_numpy_sum_overflows_is_refused() -> None:
+    """On the hand's 14 tendons numpy sums pairwise: −M, 0, 0, 0, M, M overflows there (M + M) though a
+    running sum never does; values this large go to numpy's sum, which decides, as it always did."""
+    hand = load_config(ROOT / "configs" / "hand.toml").rig()
+    assert isinstance(hand, FingerSpec) and len(hand.names) == 14
+    b = Bench(hand)
+    b.fresh(0)
+    big = 0.9 * sys.float_info.max
+    req = np.array([-big, 0.0, 0.0, 0.0, big, big] + [0.0] * 8)
+    assert math.isfinite(sum(req.tolist()))
+    with np.errstate(over="ignore"):
+        b.command(req, 0, 0)
+    assert b.sup.transitions[-1].cause == "policy output overflows (sum of currents is not finite)"
