@@ -122,7 +122,9 @@ class FesLimiter:
             return None
         bc, bw, tc, tw = requested.tolist()
         if not math.isfinite(bc + bw + tc + tw):
-            bad = next(i for i, v in enumerate((bc, bw, tc, tw)) if not math.isfinite(v))
+            bad = next((i for i, v in enumerate((bc, bw, tc, tw)) if not math.isfinite(v)), None)
+            if bad is None:  # every value finite, their sum not
+                return "policy output overflows (sum of the actions is not finite)"
             return f"policy output {float(requested[bad])!r} for {self.rig.actions.names[bad]}"
         obs = s.observed
         if (

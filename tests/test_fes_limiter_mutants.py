@@ -1,0 +1,95 @@
+"""The FES limiter's bounds and causes that no other test pinned (mutants of rigs/fes_elbow/limiter.py
+the rest of the suite let through), on test_fes_limiter's hand-filled bench; and a request of finite
+values whose sum overflows, which raised StopIteration in the loop until a mutant showed it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_fes_limiter import NOTHING, Bench, P, fes_spec, pulse
+
+from spinal.firmware_host.rigs.fes_elbow.state import NEVER
+
+TARGET, TOLERANCE, SETTLE = 120.0, 2.0, 5.0  # configs/fes.toml: target_deg, brake_tolerance_deg, ..._deg_s
+
+
+@pytest.mark.parametrize("slot", [0, 1, 2, 3])
+def test_finite_values_whose_sum_overflows_are_refused_not_raised(slot: int) -> None:
+    b = Bench()
+    b.step(pulse(triceps=(5.0, 200.0)))
+    request = np.zeros(4)
+    request[slot] = request[(slot + 1) % 4] = 1e308
+    b.assert_safe_now(b.step(request), "policy output overflows (sum of the actions is not finite)")
+
+
+@pytest.mark.parametrize(("state", "words"), [(-1, "never heard"), (0x03, "state 0x03"), (0, "initialising")])
+def test_a_board_not_operational_is_named(state: int, words: str) -> None:
+    b = Bench()
+    b.state.exo_state = state
+    b.step(NOTHING)
+    assert b.safe and b.cause == f"exoskeleton board is {words}, not operational"
+
+
+def test_the_brake_trigger_needs_strictly_inside_the_tolerance_and_the_velocity() -> None:
+    for angle, velocity, settles in [
+        (TARGET + TOLERANCE, 0.0, False),
+        (TARGET - TOLERANCE, 0.0, False),
+        (TARGET + TOLERANCE - 1e-9, 0.0, True),
+        (TARGET, SETTLE, False),
+        (TARGET, -SETTLE, False),
+        (TARGET, SETTLE - 1e-9, True),
+    ]:
+        b = Bench()
+        b.angle, b.velocity = angle, velocity
+        out = b.step(pulse(triceps=(5.0, 200.0)))
+        assert (b.state.settled_ns != NEVER) is settles, (angle, velocity)
+        assert bool((out == 0).all()) is settles, (angle, velocity, out)
+
+
+@pytest.mark.parametrize(("width", "sent"), [(1.0, 1.0), (1.9, 1.0), (2.0, 2.0), (0.99, 0.0)])
+def test_a_width_of_one_microsecond_is_a_pulse(width: float, sent: float) -> None:
+    for channel in ("biceps", "triceps"):
+        b = Bench()
+        out = b.step(pulse(**{channel: (5.0, width)}))
+        i = 0 if channel == "biceps" else 2
+        assert out[i : i + 2].tolist() == ([5.0, sent] if sent else [0.0, 0.0]), (channel, width)
+        assert not b.safe
+
+
+@pytest.mark.parametrize("current", [0.0, 0.5])
+def test_currents_from_zero_up_are_not_negative(current: float) -> None:
+    b = Bench()
+    assert b.step(pulse(biceps=(current, 200.0))).tolist() == [current, 200.0, 0.0, 0.0]
+    assert not b.safe
+
+
+def limiter_at(spec_changes: dict[str, float]) -> tuple[Bench, int]:
+    """A bench whose limiter is driven directly at any nanosecond (not only at tick times)."""
+    b = Bench(fes_spec(**spec_changes))
+    return b, b.limiter.interval_ns
+
+
+def limit_at(b: Bench, request: np.ndarray, now_ns: int) -> str | None:
+    b.fresh()
+    return b.limiter.limit(request, np.zeros(4), np.zeros(3), now_ns)
+
+
+def test_the_minimum_interval_is_exact_to_the_nanosecond() -> None:
+    b, interval = limiter_at({"min_pulse_interval_s": 0.12})
+    assert interval == 120_000_000 - P // 2  # half a period of wake jitter allowed
+    assert limit_at(b, pulse(biceps=(5.0, 100.0)), 1_000_000_000) is None
+    early = limit_at(b, pulse(biceps=(5.0, 100.0)), 1_000_000_000 + interval - 1)
+    assert early == "two biceps pulses 100 ms apart: at most one per 120 ms"
+    assert limit_at(b, pulse(biceps=(5.0, 100.0)), 1_000_000_000 + interval) is None
+
+
+def test_the_pulses_per_minute_window_is_exact_to_the_nanosecond() -> None:
+    b, _ = limiter_at({"max_pulses_per_minute": 3, "episode_timeout_s": 600.0})
+    first = 1_000_000_000
+    for k in range(3):
+        assert limit_at(b, pulse(triceps=(5.0, 100.0)), first + k * 1_000_000_000) is None
+    minute = 60_000_000_000
+    assert limit_at(b, pulse(triceps=(5.0, 100.0)), first + minute - 1) == (
+        "triceps: more than 3 pulses in a minute"
+    )
+    assert limit_at(b, pulse(triceps=(5.0, 100.0)), first + minute) is None
