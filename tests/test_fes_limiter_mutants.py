@@ -93,3 +93,21 @@ def test_the_pulses_per_minute_window_is_exact_to_the_nanosecond() -> None:
         "triceps: more than 3 pulses in a minute"
     )
     assert limit_at(b, pulse(triceps=(5.0, 100.0)), first + minute) is None
+
+
+def test_the_boards_heartbeat_limit_is_exact_to_the_nanosecond() -> None:
+    b = Bench()
+    limit = b.limiter.heartbeat_max_ns
+    assert limit == round(2.5 * b.spec.exoskeleton["heartbeat_ms"] * 1_000_000)
+    b.fresh()
+    b.state.exo_heartbeat_ns = b.now - limit
+    assert b.limiter.check(b.now) is None
+    b.state.exo_heartbeat_ns = b.now - limit - 1
+    assert b.limiter.check(b.now) == f"exoskeleton heartbeat lost: {(limit + 1) / 1e6:.0f} ms old"
+
+
+def test_co_stimulation_refused_in_so_many_words() -> None:
+    b = Bench()
+    b.step(pulse(biceps=(5.0, 300.0), triceps=(5.0, 300.0)))
+    assert b.safe
+    assert b.cause == "biceps and triceps pulses on one tick: this policy does not allow co-stimulation"
