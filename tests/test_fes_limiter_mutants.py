@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from test_fes_limiter import NOTHING, Bench, P, fes_spec, pulse
 
+from spinal.firmware_host.rigs.fes_elbow.limiter import FesLimiter
 from spinal.firmware_host.rigs.fes_elbow.state import NEVER
 
 TARGET, TOLERANCE, SETTLE = 120.0, 2.0, 5.0  # configs/fes.toml: target_deg, brake_tolerance_deg, ..._deg_s
@@ -111,3 +112,60 @@ def test_co_stimulation_refused_in_so_many_words() -> None:
     b.step(pulse(biceps=(5.0, 300.0), triceps=(5.0, 300.0)))
     assert b.safe
     assert b.cause == "biceps and triceps pulses on one tick: this policy does not allow co-stimulation"
+
+
+def test_long_intervals_are_exact_to_the_nanosecond() -> None:
+    b, interval = limiter_at({"min_pulse_interval_s": 2.0, "episode_timeout_s": 600.0})
+    assert interval == 2_000_000_000 - P // 2
+    assert limit_at(b, pulse(biceps=(5.0, 100.0)), 1_000_000_000) is None
+    assert limit_at(b, pulse(biceps=(5.0, 100.0)), 1_000_000_000 + interval - 1) is not None
+    b, interval = limiter_at({"min_pulse_interval_s": 2.0, "episode_timeout_s": 600.0})
+    assert limit_at(b, pulse(biceps=(5.0, 100.0)), 1_000_000_000) is None
+    assert limit_at(b, pulse(biceps=(5.0, 100.0)), 1_000_000_000 + interval) is None
+
+
+def test_no_repetition_times_out_before_one_starts() -> None:
+    """A limiter that has never started running (the daemon arming long after its start) has no
+    repetition to time out."""
+    spec = fes_spec()
+    b = Bench(spec)
+    fresh = FesLimiter(spec, b.state, P)
+    b.tick = 10_000  # 400 s into the run, far past the 2 s repetition timeout
+    b.fresh()
+    assert fresh.check(b.now) is None
+
+
+def test_the_frozen_count_starts_from_zero_each_repetition() -> None:
+    b = Bench()
+    b.state.pulsed_readings = 25
+    b.limiter.start_running(b.now)
+    b.fresh()
+    for _ in range(24):  # the driver counts identical readings after a pulse
+        b.state.pulsed_readings += 1
+        assert b.limiter.check(b.now) is None
+    b.state.pulsed_readings += 1
+    assert b.limiter.check(b.now) == "goniometer frozen: 25 identical readings while pulses were delivered"
+
+
+def test_goniometer_age_bound_and_causes() -> None:
+    b = Bench()
+    b.fresh()
+    limit = b.limiter.max_age_ns
+    assert limit == round(2.5 * P)
+    b.state.angle_stamp_ns = b.now - limit
+    assert b.limiter.check(b.now) is None
+    b.state.angle_stamp_ns = b.now - limit - 1
+    assert b.limiter.check(b.now) == "goniometer stale: 100.0 ms old > 100.0 ms"
+    b.state.angle_stamp_ns = NEVER
+    assert b.limiter.check(b.now) == "goniometer never received"
+    # Figures a millionth apart show only at large ones: a limit of 4,000 s, and a board silent 1,000 s.
+    b = Bench(fes_spec(goniometer_max_age_periods=99_999.5))
+    b.tick = 200_000
+    b.fresh()
+    b.state.angle_stamp_ns = b.now - 4_000_000_000_001
+    assert b.limiter.check(b.now) == "goniometer stale: 4000000.0 ms old > 4000000.0 ms"
+    b = Bench(fes_spec(goniometer_max_age_periods=99_999.5))
+    b.tick = 200_000
+    b.fresh()
+    b.state.exo_heartbeat_ns = b.now - 1_000_000_000_000
+    assert b.limiter.check(b.now) == "exoskeleton heartbeat lost: 1000000 ms old"
