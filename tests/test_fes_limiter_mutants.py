@@ -169,3 +169,11 @@ def test_goniometer_age_bound_and_causes() -> None:
     b.fresh()
     b.state.exo_heartbeat_ns = b.now - 1_000_000_000_000
     assert b.limiter.check(b.now) == "exoskeleton heartbeat lost: 1000000 ms old"
+
+
+@pytest.mark.parametrize("angle", [50.0, 180.0])
+def test_the_elbow_at_the_ends_of_its_range_is_inside_it(angle: float) -> None:
+    b = Bench()
+    b.angle = angle
+    b.fresh()
+    assert b.limiter.check(b.now) is None
