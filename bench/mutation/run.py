@@ -117,8 +117,24 @@ def diffs(where: Path, names: list[str], env: dict[str, str]) -> dict[str, str]:
     return json.loads(done.stdout) if done.returncode == 0 else dict.fromkeys(names, done.stderr[-500:])
 
 
-def run(module: Module, max_children: int) -> dict[str, object]:
-    where = stage(module)
+def restage_tests(module: Module) -> Path | None:
+    """The last run's tree with today's tests, if its test files are still the module's (else None:
+    mutmut would start over anyway). New tests in those files get mutmut's stats incrementally."""
+    where = STAGE / module.name
+    pyproject = where / "pyproject.toml"
+    tests = [t for t in module.tests if (ROOT / t.split("::")[0]).exists()]
+    written = pyproject.read_text() if pyproject.exists() else ""
+    if not (where / "mutants").is_dir() or f"_test_selection = {json.dumps(tests)}" not in written:
+        return None
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis")
+    for name in ("tests", "configs"):
+        shutil.copytree(ROOT / name, where / name, ignore=ignore, dirs_exist_ok=True)
+    return where
+
+
+def run(module: Module, max_children: int, survivors_only: bool = False) -> dict[str, object]:
+    again = restage_tests(module) if survivors_only else None
+    where = again or stage(module)
     env = {
         **os.environ,
         "HYPOTHESIS_PROFILE": "ci",
@@ -126,14 +142,15 @@ def run(module: Module, max_children: int) -> dict[str, object]:
         "PYTHONPATH": str(where / "mutants"),
     }
     # It must exist before Python starts: a missing folder on the path is cached as having nothing.
-    (where / "mutants").mkdir()
+    (where / "mutants").mkdir(exist_ok=again is not None)
+    names = sorted(k for k, c in results(where).items() if c not in KILLED) if again else []
     mutmut = str(Path(sys.executable).with_name("mutmut"))
     started = time.monotonic()
     log = where / "mutmut.log"
     with log.open("w") as out:
         try:
             rc = subprocess.run(
-                [mutmut, "run", "--max-children", str(max_children)],
+                [mutmut, "run", "--max-children", str(max_children), *names],
                 cwd=where,
                 env=env,
                 stdout=out,
@@ -149,6 +166,7 @@ def run(module: Module, max_children: int) -> dict[str, object]:
     diff = diffs(where, sorted(survivors), env)
     return {
         "module": module.name,
+        "rerun_of": len(names),  # 0: a whole run; otherwise how many survivors were run again
         "rc": rc,
         "wall_s": round(wall_s, 1),
         "total": len(codes),
@@ -163,6 +181,8 @@ def report(result: dict[str, object]) -> None:
     score = 100.0 * killed / total if total else 0.0
     rc = result["rc"]
     ended = "budget spent" if rc is None else f"mutmut rc {rc}"
+    if result["rerun_of"]:
+        ended += f"; a rerun of the last run's {result['rerun_of']} survivors"
     print(f"{result['module']}: {killed}/{total} killed ({score:.1f} %) in {result['wall_s']} s ({ended})")
     for name, s in result["survivors"].items():  # type: ignore[union-attr]
         print(f"  {s['why']}: {name}")
@@ -177,6 +197,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("names", nargs="*", help=f"default: all not marked later: {' '.join(known)}")
     parser.add_argument("--max-children", type=int, default=1, help="mutants run at once (default 1)")
     parser.add_argument("--json", type=Path, help="also write the results here")
+    parser.add_argument(
+        "--survivors",
+        action="store_true",
+        help="rerun only the last run's survivors against today's tests (same test files)",
+    )
     args = parser.parse_args(argv)
     unknown = [n for n in args.names if n not in known]
     if unknown:
@@ -184,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     chosen = [known[n] for n in args.names] or [m for m in known.values() if not m.later]
     out = []
     for module in chosen:
-        result = run(module, args.max_children)
+        result = run(module, args.max_children, args.survivors)
         report(result)
         out.append(result)
     if args.json:
