@@ -57,3 +57,13 @@ def test_the_probe_pushes_after_push_at_s_of_running() -> None:
     assert supervised[3] == 0.0
     lim.limit(request, command, supervised, started + 500_000_000)
     assert supervised[3] == 10.0  # depth_mm
+
+
+def test_the_vent_flags_say_closed_while_running_and_open_in_the_safe_state() -> None:
+    """What telemetry records as P1-P3.vent: 0 on every limited tick, 1 in the safe command."""
+    lim, command, supervised, _ = limiter(probe={"push_at_s": 0.5})
+    lim.safe_command(command, supervised)
+    assert supervised.tolist() == [1.0, 1.0, 1.0, 0.0]
+    lim.start_running(0)
+    lim.limit(np.array([0.0, 0.0, 0.0, 0.9, 0.9, 0.9]), command, supervised, 0)
+    assert supervised.tolist() == [0.0, 0.0, 0.0, 0.0]
