@@ -47,3 +47,69 @@ def test_torque_packers_refuse_float32_overflow() -> None:
         cs.pack_input_torque(-big)
     with pytest.raises(ValueError, match="overflows float32"):
         cs.encode_input_torque(3, big)
+
+
+# --- Get_Version, the encoder batch and the refusals' words ----------------------------------------
+
+# Get_Version of firmware 0.6.4 on hardware 3.6: eight u8s in the DBC's order, on node 3's cmd 0.
+VERSION = cs.Version(2, 3, 6, 56, 0, 6, 4, 0)
+VERSION_FRAME = (0x060, bytes.fromhex("02 03 06 38 00 06 04 00"))
+
+
+def test_get_version_known_answer_both_ways() -> None:
+    assert cs.encode_version(3, VERSION) == VERSION_FRAME
+    assert cs.decode_version(*VERSION_FRAME) == cs.Decoded(3, VERSION)
+    assert cs.version_request_id(3) == 0x060
+    with pytest.raises(ValueError, match="node 63 cmd 0 is the task board's frame"):
+        cs.version_request_id(63)
+
+
+@pytest.mark.parametrize(
+    ("arb_id", "data", "fault", "raw"),
+    [
+        (0x060, bytes(7), cs.DecodeFault.WRONG_LENGTH, bytes(7)),
+        (0x060, bytes(9), cs.DecodeFault.WRONG_LENGTH, bytes(9)),
+        (0x060, "eight u8", cs.DecodeFault.WRONG_LENGTH, b""),
+        (0x069, bytes(8), cs.DecodeFault.BAD_VALUE, b""),  # not cmd 0
+        (0x800, bytes(8), cs.DecodeFault.BAD_VALUE, b""),
+        (-1, bytes(8), cs.DecodeFault.BAD_VALUE, b""),
+    ],
+)
+def test_get_version_refusals(arb_id: int, data: bytes, fault: cs.DecodeFault, raw: bytes) -> None:
+    assert cs.decode_version(arb_id, data) == cs.DecodeError(fault, arb_id, raw)
+
+
+def test_get_version_refuses_a_non_integer_id() -> None:
+    assert cs.decode_version("0x60", bytes(8)) == cs.DecodeError(cs.DecodeFault.BAD_VALUE, -1, b"")  # type: ignore[arg-type]
+
+
+def test_encoder_batch_known_answer_and_refusals() -> None:
+    batch = cs.EncoderBatch(2)
+    payload = bytes.fromhex("00 00 80 3f 00 00 20 c0 00 00 00 3f 00 00 00 00")
+    assert batch.size == 16
+    assert batch.pack([1.0, -2.5, 0.5, 0.0]) == payload
+    assert batch.unpack(payload) == (1.0, -2.5, 0.5, 0.0)
+    assert batch.unpack(payload[:-1]) is None
+    assert batch.unpack(payload + b"\x00") is None
+    for bad in ("00 00 c0 7f", "00 00 80 7f", "00 00 80 ff"):  # NaN, +inf, -inf in the last slot
+        assert batch.unpack(payload[:12] + bytes.fromhex(bad)) is None
+
+
+def test_enum_names_never_raise() -> None:
+    assert cs.enum_name(cs.AxisState, 8) == "CLOSED_LOOP_CONTROL"
+    assert cs.enum_name(cs.AxisState, 99) == "AxisState(99)"
+
+
+def test_refusals_say_what_and_which_value() -> None:
+    with pytest.raises(ValueError, match=r"^arbitration id 0x800 is not an 11-bit id$"):
+        cs.split_id(0x800)
+    with pytest.raises(ValueError, match=r"^cmd 0xe is not a Get_\* message ODrive answers$"):
+        cs.encode_request(3, cs.Cmd.SET_INPUT_TORQUE)
+    with pytest.raises(ValueError, match=r"^node_id 64 outside 0\.\.63$"):
+        cs.encode_input_torque(64, 1.0)
+    with pytest.raises(ValueError, match=r"^\(inf, 0\.0\) is not finite$"):
+        cs.encode_encoder_estimates(1, math.inf, 0.0)
+    with pytest.raises(ValueError, match=r"is not finite$"):
+        cs.encode_encoder_estimates(1, 1e308, 1e308)  # finite values whose sum is not
+    with pytest.raises(ValueError, match=r"^\(3\.5e\+38, 0\.0\) overflow float32$"):
+        cs.encode_encoder_estimates(1, 3.5e38, 0.0)
