@@ -113,3 +113,36 @@ def test_refusals_say_what_and_which_value() -> None:
         cs.encode_encoder_estimates(1, 1e308, 1e308)  # finite values whose sum is not
     with pytest.raises(ValueError, match=r"^\(3\.5e\+38, 0\.0\) overflow float32$"):
         cs.encode_encoder_estimates(1, 3.5e38, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("call", "words"),
+    [
+        (lambda: cs.encode(1, cs.Heartbeat(2**32, 0, 0, 0)), r"^4294967296 does not fit a u32$"),
+        (lambda: cs.encode(1, cs.Reboot(256)), r"^256 outside 0\.\.255$"),
+        (lambda: cs.encode(1, cs.SetLimits(math.nan, 1.0)), r"^nan is not finite$"),
+        (lambda: cs.encode(1, cs.SetLimits(3.5e38, 1.0)), r"^\(3\.5e\+38, 1\.0\) overflow float32$"),
+        (lambda: cs.arbitration_id(0, 32), r"^cmd 32 outside 0\.\.31$"),
+        (lambda: cs.arbitration_id(64, 0), r"^node_id 64 outside 0\.\.63$"),
+    ],
+)
+def test_encoder_refusals_say_what_and_which_value(call, words: str) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(ValueError, match=words):
+        call()
+
+
+def test_a_non_message_is_a_type_error_naming_it() -> None:
+    with pytest.raises(TypeError, match=r"^not a CANSimple message: 'x'$"):
+        cs.encode(1, "x")  # type: ignore[arg-type]
+
+
+def test_a_non_integer_id_is_reported_as_minus_one() -> None:
+    assert cs.decode("0x21", bytes(8)) == cs.DecodeError(cs.DecodeFault.BAD_VALUE, -1, b"")  # type: ignore[arg-type]
+
+
+def test_the_fast_decoder_keeps_only_the_trajectory_bit_and_11_bit_ids() -> None:
+    assert cs.decode_fast(0x021, bytes.fromhex("00 00 00 00 01 00 00 00")) == (1, 0x01, (0, 1, 0, 0))
+    assert cs.decode_fast(0x021, bytes.fromhex("00 00 00 00 01 00 fe 00")) == (1, 0x01, (0, 1, 0, 0))
+    # 0x80E would be node 64's Set_Input_Torque: no such node on a standard id.
+    assert cs.decode_fast(0x80E, bytes(8)) is None
+    assert cs.decode_fast(0xFEE, bytes(8)) is None
