@@ -137,7 +137,7 @@ def test_a_non_message_is_a_type_error_naming_it() -> None:
 
 
 def test_a_non_integer_id_is_reported_as_minus_one() -> None:
-    assert cs.decode("0x21", bytes(8)) == cs.DecodeError(cs.DecodeFault.BAD_VALUE, -1, b"")  # type: ignore[arg-type]
+    assert cs.decode("0x21", bytes(8)) == cs.DecodeError(cs.DecodeFault.BAD_VALUE, -1, bytes(8))  # type: ignore[arg-type]
 
 
 def test_the_fast_decoder_keeps_only_the_trajectory_bit_and_11_bit_ids() -> None:
