@@ -146,3 +146,12 @@ def test_the_fast_decoder_keeps_only_the_trajectory_bit_and_11_bit_ids() -> None
     # 0x80E would be node 64's Set_Input_Torque: no such node on a standard id.
     assert cs.decode_fast(0x80E, bytes(8)) is None
     assert cs.decode_fast(0xFEE, bytes(8)) is None
+
+
+def test_decode_errors_carry_the_id_and_payload_they_refused() -> None:
+    assert cs.decode(0x021, "not bytes") == cs.DecodeError(cs.DecodeFault.BAD_VALUE, 0x021, b"")  # type: ignore[arg-type]
+    # The top standard id is standard: node 63's cmd 31, an unknown command, not a bad id.
+    assert cs.decode(0x7FF, b"\x01") == cs.DecodeError(cs.DecodeFault.UNKNOWN_COMMAND, 0x7FF, b"\x01")
+    assert cs.decode(0x800, b"\x01") == cs.DecodeError(cs.DecodeFault.BAD_VALUE, 0x800, b"\x01")
+    # An RTR frame for a Set_* message asks for nothing ODrive answers.
+    assert cs.decode(0x06E, b"", is_remote=True) == cs.DecodeError(cs.DecodeFault.BAD_VALUE, 0x06E, b"")
