@@ -249,3 +249,20 @@ def test_the_hands_request_whose_numpy_sum_overflows_is_refused() -> None:
     with np.errstate(over="ignore"):
         b.command(req, 0, 0)
     assert b.sup.transitions[-1].cause == "policy output overflows (sum of currents is not finite)"
+
+
+def test_figures_in_the_causes_are_exact_at_large_ages() -> None:
+    """A millionth's error in a figure shows only at large ones: an age of 1,000 s, and a limit of 1,000 s."""
+    spec = finger_spec(encoder_max_age_periods=199_999.5, heartbeat_timeout_s=10.0)
+    b = Bench(replace(spec, boards={**spec.boards, "iq_hz": 0.5}))
+    now = 3_000_000_000_000
+    b.fresh(now)
+    b.state.iq_stamp_ns[:] = [now] * 6
+    b.state.encoder_stamp_ns[1] = now - 1_000_000_000_001
+    assert b.limiter.check(now) == "FDS encoder stale: 1000000.0 ms old > 1000000.0 ms"
+    b.fresh(now)
+    b.state.heartbeat_stamp_ns[3] = now - 1_000_000_000_000
+    assert b.limiter.check(now) == "RI heartbeat lost: 1000000 ms old"
+    b.fresh(now)
+    b.state.iq_stamp_ns[0] = now - 1_000_000_000_000
+    assert b.limiter.check(now) == "FDP Iq stale: 1000000.0 ms old"
