@@ -60,7 +60,10 @@ def test_get_version_known_answer_both_ways() -> None:
     assert cs.encode_version(3, VERSION) == VERSION_FRAME
     assert cs.decode_version(*VERSION_FRAME) == cs.Decoded(3, VERSION)
     assert cs.version_request_id(3) == 0x060
-    with pytest.raises(ValueError, match="node 63 cmd 0 is the task board's frame"):
+    assert cs.decode_version(0x000, VERSION_FRAME[1]) == cs.Decoded(0, VERSION), "node 0 has a version too"
+    with pytest.raises(
+        ValueError, match=r"^node 63 cmd 0 is the task board's frame on a spinal bus, not a version request$"
+    ):
         cs.version_request_id(63)
 
 
