@@ -177,3 +177,34 @@ def test_the_elbow_at_the_ends_of_its_range_is_inside_it(angle: float) -> None:
     b.angle = angle
     b.fresh()
     assert b.limiter.check(b.now) is None
+
+
+def test_an_unconfigured_limiter_refuses_co_stimulation() -> None:
+    """Before any envelope is set (the daemon always sets one first) co-stimulation is not allowed."""
+    spec = fes_spec()
+    b = Bench(spec)
+    fresh = FesLimiter(spec, b.state, P)
+    fresh.start_running(b.now)
+    b.fresh()
+    cause = fresh.limit(pulse(biceps=(5.0, 300.0), triceps=(5.0, 300.0)), np.zeros(4), np.zeros(3), b.now)
+    assert cause == "biceps and triceps pulses on one tick: this policy does not allow co-stimulation"
+
+
+def test_the_overflow_and_interval_causes_word_for_word() -> None:
+    b = Bench()
+    b.step(np.array([1e308, 1e308, 0.0, 0.0]))
+    assert b.cause == "policy output overflows (sum of the actions is not finite)"
+    # Figures a millionth apart show only at large ones: pulses 1,000 s apart, at most one per 2,000 s.
+    b, _ = limiter_at({"min_pulse_interval_s": 2000.0, "episode_timeout_s": 1e6})
+    assert limit_at(b, pulse(biceps=(5.0, 100.0)), 1_000_000_000) is None
+    assert limit_at(b, pulse(biceps=(5.0, 100.0)), 1_001_000_000_000) == (
+        "two biceps pulses 1000000 ms apart: at most one per 2e+06 ms"
+    )
+
+
+def test_the_timeout_cause_gives_the_configured_time() -> None:
+    # 1,000.375 s is exact in binary and prints as 1000.38 (six significant digits, half to even).
+    b = Bench(fes_spec(episode_timeout_s=1000.375))
+    b.tick = 25_010
+    b.fresh()
+    assert b.limiter.check(b.now) == "repetition timeout: not settled within 1000.38 s"
