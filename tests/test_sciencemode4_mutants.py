@@ -4,6 +4,8 @@ rest of the suite let through): a pulse whose words hold an 81 is escaped (a ran
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from test_sciencemode4_peer import their_config, theirs
 
@@ -50,3 +52,102 @@ def test_the_code_range_ends_at_150_ma() -> None:
     assert sm.encode_biphasic_config(0, 0, 150.0, 200) == sm.encode(
         sm.LlChannelConfig(0, 0, True, sm.biphasic_points(150.0, 200)), 0
     )
+
+
+# --- the hot path's other bounds, the acks, the counters, the budget --------------------------------
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        {"channel": 4},
+        {"channel": -1},
+        {"connector": 2},
+        {"packet_number": 64},
+        {"packet_number": -1},
+        {"width_us": 4096},
+        {"gap_us": 4096},
+        {"width_us": -1},
+    ],
+)
+def test_the_hot_path_refuses_each_field_past_its_range_alone(args: dict[str, int]) -> None:
+    call = {"packet_number": 0, "channel": 0, "current_ma": 9.0, "width_us": 200, "connector": 0}
+    call["gap_us"] = 100
+    with pytest.raises(ValueError, match="is outside what the wire carries"):
+        sm.encode_biphasic_config(**{**call, **args})
+
+
+def test_the_hot_path_accepts_each_fields_last_value() -> None:
+    for number, channel, connector, width, gap in [(63, 3, 1, 4095, 4095), (0, 0, 0, 0, 0)]:
+        shape = sm.biphasic_points(9.0, width, gap)
+        assert sm.encode_biphasic_config(number, channel, 9.0, width, connector, gap) == sm.encode(
+            sm.LlChannelConfig(channel, connector, True, shape), number
+        )
+
+
+def test_negative_pulse_currents_are_refused_in_words() -> None:
+    words = r"^pulse current -1\.0 mA must not be negative \(the shape gives the sign\)$"
+    with pytest.raises(ValueError, match=words):
+        sm.biphasic_points(-1.0, 200)
+
+
+def test_quantising_keeps_the_sign_and_never_rounds_up() -> None:
+    assert math.copysign(1.0, sm.quantize_current(0.0)) == 1.0
+    assert math.copysign(1.0, sm.quantize_current(0.2)) == 1.0
+    assert sm.quantize_current(0.7) == 0.5 and sm.quantize_current(-0.7) == -0.5
+
+
+@pytest.mark.parametrize(
+    "args", [(64, 0, 1, 0), (-1, 0, 1, 0), (0, 256, 1, 0), (0, -1, 1, 0), (0, 0, 16, 0), (0, 0, 1, 16)]
+)
+def test_the_ack_hot_path_refuses_each_field_past_its_range_alone(args: tuple[int, int, int, int]) -> None:
+    with pytest.raises(ValueError, match=r"^ack \(.*\) is outside what the wire carries$"):
+        sm.encode_channel_config_ack(*args)
+
+
+def test_the_ack_hot_path_equals_the_general_encoder_at_its_bounds() -> None:
+    assert sm.encode_channel_config_ack(5, 0, 2) == sm.encode(sm.LlChannelConfigAck(0, 2, 0), 5)
+    assert sm.encode_channel_config_ack(63, 255, 15, 15) == sm.encode(sm.LlChannelConfigAck(255, 15, 15), 63)
+
+
+def result_only(command: int, data: bytes) -> object:
+    (packet,) = sm.Framer().feed(sm.encode_packet(command, 1, data))
+    return sm.decode(packet)
+
+
+def test_result_only_acks_take_their_first_byte() -> None:
+    assert result_only(sm.Cmd.LL_STOP_ACK, b"\x05\x07") == sm.LlStopAck(5)
+    assert result_only(sm.Cmd.RESET_ACK, b"\x00") == sm.ResetAck(0)
+    assert isinstance(result_only(sm.Cmd.LL_STOP_ACK, b""), sm.DecodeError)
+
+
+def test_counters_count_and_report_under_their_names() -> None:
+    framer = sm.Framer()
+    good = sm.encode(sm.LlStop(), 1)
+    bad = bytearray(good)
+    bad[6] ^= 0x01  # the CRC's high byte (bytes 1-8: 81, value ^ 55 for length and CRC)
+    framer.feed(b"\x00" + good + bytes(bad) + good)
+    assert framer.counters.as_dict() == {
+        "packets": 2,
+        "bad_crc": 1,
+        "bad_length": 0,
+        "bad_stuffing": 0,
+        "oversize": 0,
+        "skipped_bytes": 1 + len(bad) - 1,  # the 00, and the dropped frame after its start byte
+        "errors": 1,
+    }
+    counters = sm.DecodeCounters()
+    for result in (sm.LlStop(), sm.LlStop(), sm.DecodeError(sm.DecodeFault.WRONG_LENGTH, 0, 0, b"")) * 2:
+        counters.record(result)
+    assert counters.decoded == 4 and counters.errors[sm.DecodeFault.WRONG_LENGTH] == 2
+
+
+def test_the_serial_budget_without_acks_and_at_its_best_case() -> None:
+    # 3 points: 13 data bytes, 15 in the body; its ack 3 data bytes, 5 in the body.
+    assert sm.serial_bytes_per_tick(2, with_acks=False) == 2 * 40
+    assert sm.serial_bytes_per_tick(2, worst_case=False) == 2 * ((10 + 15) + (10 + 5))
+    assert sm.serial_bytes_per_tick(1, 1, worst_case=False, with_acks=False) == 10 + 7
+    for baud, bits in [(0, 11), (-1, 11), (115_200, 0)]:
+        with pytest.raises(ValueError, match=r"^baud and bits per character must be positive$"):
+            sm.serial_time_s(10, baud, bits)
+    assert sm.serial_time_s(10, 1, 1) == 10.0
