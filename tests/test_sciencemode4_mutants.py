@@ -151,3 +151,18 @@ def test_the_serial_budget_without_acks_and_at_its_best_case() -> None:
         with pytest.raises(ValueError, match=r"^baud and bits per character must be positive$"):
             sm.serial_time_s(10, baud, bits)
     assert sm.serial_time_s(10, 1, 1) == 10.0
+
+
+def test_a_shapes_leading_phase() -> None:
+    pt = sm.Point
+    assert sm.pulse_current_width(()) == (0.0, 0)
+    assert sm.pulse_current_width((pt(100, 0.0),)) == (0.0, 0), "no current: no width"
+    assert sm.pulse_current_width((pt(100, 0.0), pt(200, 5.0), pt(50, 0.0))) == (5.0, 200)
+    assert sm.pulse_current_width((pt(100, -5.0), pt(150, -5.0), pt(100, 0.0), pt(90, -5.0))) == (5.0, 250)
+
+
+def test_the_serial_budget_uses_the_points_and_the_character_size_given() -> None:
+    # One point: 5 data bytes, 7 in the body (10 + 14 worst case); its ack 10 + 10.
+    assert sm.serial_budget(2, 25.0, points_per_config=1).bytes_per_tick == 2 * ((10 + 14) + (10 + 10))
+    budget = sm.serial_budget(2, 25.0, baud=1000, bits_per_char=10)
+    assert budget.seconds_per_tick == pytest.approx(120 * 10 / 1000) and budget.period_s == 0.04
