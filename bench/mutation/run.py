@@ -78,7 +78,7 @@ def stage(module: Module) -> Path:
             f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
             'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-p", "mutation_fastest_first"]',
             "use_git_change_detection = false",
-            "timeout_multiplier = 10.0",
+            "timeout_multiplier = 3.0",  # CPU seconds: (tests + 1 s) × 3 × 2 (mutmut doubles it)
         ]
     )
     (where / "pyproject.toml").write_text(pyproject + "\n")
