@@ -166,3 +166,16 @@ def test_the_serial_budget_uses_the_points_and_the_character_size_given() -> Non
     assert sm.serial_budget(2, 25.0, points_per_config=1).bytes_per_tick == 2 * ((10 + 14) + (10 + 10))
     budget = sm.serial_budget(2, 25.0, baud=1000, bits_per_char=10)
     assert budget.seconds_per_tick == pytest.approx(120 * 10 / 1000) and budget.period_s == 0.04
+
+
+def test_an_ack_holding_f0_is_escaped_as_the_general_encoder_does() -> None:
+    for result, channel, connector in [(0xF0, 0, 0), (0, 0, 0xF), (0x0F, 1, 0)]:
+        ours = sm.encode_channel_config_ack(1, result, channel, connector)
+        assert ours == sm.encode(sm.LlChannelConfigAck(result, channel, connector), 1)
+        assert ours.count(0xF0) == 1 and ours.count(0x0F) == 1, "only the frame's own start and stop"
+
+
+def test_a_measurement_ack_short_of_its_samples_is_a_decode_error() -> None:
+    data = bytes((0, 0x01, int(sm.Measurement.STIM_CURRENT))) + bytes(2 + 2 * 127)
+    result = result_only(sm.Cmd.LL_CHANNEL_CONFIG_ACK, data)
+    assert isinstance(result, sm.DecodeError)
