@@ -179,3 +179,8 @@ def test_a_measurement_ack_short_of_its_samples_is_a_decode_error() -> None:
     data = bytes((0, 0x01, int(sm.Measurement.STIM_CURRENT))) + bytes(2 + 2 * 127)
     result = result_only(sm.Cmd.LL_CHANNEL_CONFIG_ACK, data)
     assert isinstance(result, sm.DecodeError)
+
+
+def test_a_version_of_the_wrong_shape_is_refused_in_words() -> None:
+    with pytest.raises(ValueError, match=r"^a version is \(major, minor, revision\), got \(1, 2\)$"):
+        sm.encode(sm.GetExtendedVersionAck(0, (1, 2), (4, 0, 0)), 1)  # type: ignore[arg-type]
