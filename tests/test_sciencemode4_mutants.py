@@ -184,3 +184,25 @@ def test_a_measurement_ack_short_of_its_samples_is_a_decode_error() -> None:
 def test_a_version_of_the_wrong_shape_is_refused_in_words() -> None:
     with pytest.raises(ValueError, match=r"^a version is \(major, minor, revision\), got \(1, 2\)$"):
         sm.encode(sm.GetExtendedVersionAck(0, (1, 2), (4, 0, 0)), 1)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("channel", "connector", "points", "words"),
+    [
+        (4, 0, (sm.Point(200, 9.0),), r"^4 outside 0\.\.3$"),
+        (0, 2, (sm.Point(200, 9.0),), r"^2 outside 0\.\.1$"),
+        (0, 0, (sm.Point(4096, 9.0),), r"^point duration 4096 µs outside 0\.\.4095$"),
+        (0, 0, (sm.Point(200, 9.0, 4),), r"^interpolation 4 does not fit 2 bits$"),
+    ],
+)
+def test_the_general_encoder_refuses_a_config_the_wire_cannot_carry(
+    channel: int, connector: int, points: tuple[sm.Point, ...], words: str
+) -> None:
+    with pytest.raises(ValueError, match=words):
+        sm.encode(sm.LlChannelConfig(channel, connector, True, points), 0)
+
+
+def test_the_general_encoder_takes_each_fields_last_value() -> None:
+    wire = sm.encode(sm.LlChannelConfig(3, 1, True, (sm.Point(4095, 9.0, 3),)), 0)
+    (packet,) = sm.Framer().feed(wire)
+    assert sm.decode(packet) == sm.LlChannelConfig(3, 1, True, (sm.Point(4095, 9.0, 3),))
