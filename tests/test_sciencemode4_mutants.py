@@ -206,3 +206,28 @@ def test_the_general_encoder_takes_each_fields_last_value() -> None:
     wire = sm.encode(sm.LlChannelConfig(3, 1, True, (sm.Point(4095, 9.0, 3),)), 0)
     (packet,) = sm.Framer().feed(wire)
     assert sm.decode(packet) == sm.LlChannelConfig(3, 1, True, (sm.Point(4095, 9.0, 3),))
+
+
+@pytest.mark.parametrize(
+    ("ack", "words"),
+    [
+        (sm.LlChannelConfigAck(0, 16, 0), r"^16 outside 0\.\.15$"),
+        (sm.LlChannelConfigAck(0, 0, 16), r"^16 outside 0\.\.15$"),
+        (
+            sm.LlChannelConfigAck(0, 0, 0, sm.Measurement.STIM_CURRENT, 10, (0,) * 127),
+            r"^a measurement carries 128 samples, got 127$",
+        ),
+    ],
+)
+def test_the_general_ack_encoder_refuses_what_the_wire_cannot_carry(
+    ack: sm.LlChannelConfigAck, words: str
+) -> None:
+    with pytest.raises(ValueError, match=words):
+        sm.encode(ack, 0)
+
+
+def test_decode_errors_keep_the_packet_they_refused() -> None:
+    unknown = result_only(0x06, b"\x01\x02")
+    assert unknown == sm.DecodeError(sm.DecodeFault.UNKNOWN_COMMAND, 0x06, 1, b"\x01\x02")
+    short = result_only(sm.Cmd.LL_STOP_ACK, b"")
+    assert short == sm.DecodeError(sm.DecodeFault.WRONG_LENGTH, int(sm.Cmd.LL_STOP_ACK), 1, b"")
