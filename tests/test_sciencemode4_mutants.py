@@ -231,3 +231,34 @@ def test_decode_errors_keep_the_packet_they_refused() -> None:
     assert unknown == sm.DecodeError(sm.DecodeFault.UNKNOWN_COMMAND, 0x06, 1, b"\x01\x02")
     short = result_only(sm.Cmd.LL_STOP_ACK, b"")
     assert short == sm.DecodeError(sm.DecodeFault.WRONG_LENGTH, int(sm.Cmd.LL_STOP_ACK), 1, b"")
+
+
+def header(length: int, marks: tuple[int, int, int, int] = (0x81, 0x81, 0x81, 0x81)) -> bytes:
+    """A frame start and header claiming `length`, with the given bytes where the four 81s belong."""
+    hi, lo = (length >> 8) ^ 0x55, (length & 0xFF) ^ 0x55
+    return bytes((0xF0, marks[0], hi, marks[1], lo, marks[2], 0x55, marks[3], 0x55))
+
+
+@pytest.mark.parametrize(
+    "marks", [(0x00, 0x81, 0x81, 0x81), (0x81, 0x00, 0x81, 0x81), (0x81, 0x81, 0x81, 0x00)]
+)
+def test_a_header_missing_one_81_is_bad_stuffing_and_the_next_packet_arrives(marks: tuple[int, ...]) -> None:
+    framer = sm.Framer()
+    good = sm.encode(sm.LlStop(), 3)
+    (packet,) = framer.feed(header(12, marks) + good)  # type: ignore[arg-type]
+    assert sm.decode(packet) == sm.LlStop() and packet.number == 3
+    assert (framer.counters.bad_stuffing, framer.counters.errors) == (1, 1)
+    framer.feed(header(12, marks) + header(12, marks) + good)  # type: ignore[arg-type]
+    assert framer.counters.bad_stuffing == 3
+
+
+def test_an_oversize_length_is_counted_once_and_the_largest_allowed_waits_for_its_bytes() -> None:
+    framer = sm.Framer()
+    good = sm.encode(sm.LlStop(), 4)
+    (packet,) = framer.feed(header(sm.MAX_PACKET_SIZE + 1) + good)
+    assert packet.number == 4 and framer.counters.oversize == 1
+    framer.feed(header(sm.MAX_PACKET_SIZE + 1) + header(sm.MAX_PACKET_SIZE + 1) + good)
+    assert framer.counters.oversize == 3
+    waiting = sm.Framer()
+    assert waiting.feed(header(sm.MAX_PACKET_SIZE)) == []
+    assert waiting.counters.oversize == 0 and waiting.counters.errors == 0
