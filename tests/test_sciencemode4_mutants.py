@@ -262,3 +262,9 @@ def test_an_oversize_length_is_counted_once_and_the_largest_allowed_waits_for_it
     waiting = sm.Framer()
     assert waiting.feed(header(sm.MAX_PACKET_SIZE)) == []
     assert waiting.counters.oversize == 0 and waiting.counters.errors == 0
+
+
+def test_a_stray_start_byte_right_before_a_packet_loses_nothing() -> None:
+    framer = sm.Framer()
+    (packet,) = framer.feed(b"\xf0" + sm.encode(sm.LlStop(), 5))
+    assert packet.number == 5 and framer.counters.bad_stuffing == 1
