@@ -197,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("names", nargs="*", help=f"default: all not marked later: {' '.join(known)}")
     parser.add_argument("--max-children", type=int, default=1, help="mutants run at once (default 1)")
     parser.add_argument("--json", type=Path, help="also write the results here")
+    parser.add_argument("--budget-s", type=float, help="bound each module's run (default: its budget_s)")
     parser.add_argument(
         "--survivors",
         action="store_true",
@@ -209,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
     chosen = [known[n] for n in args.names] or [m for m in known.values() if not m.later]
     out = []
     for module in chosen:
+        if args.budget_s:
+            module.budget_s = args.budget_s
         result = run(module, args.max_children, args.survivors)
         report(result)
         out.append(result)
