@@ -17,9 +17,10 @@ run: $(STAMP)
 	$(BIN)/spinal run configs/finger.toml --duration 10 \
 	    --telemetry out/finger.tlm --plot out/finger.png --can-log out/finger.log
 
+# Hypothesis runs derandomized here (the `ci` profile in tests/conftest.py): one run, the same examples.
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q
+	HYPOTHESIS_PROFILE=ci $(BIN)/pytest -q
 
 test-slow: $(STAMP)
 	$(BIN)/pytest -q -m slow
