@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_fes_limiter import NOTHING, Bench, P, fes_spec, pulse
+from test_fes_limiter import CAP, NOTHING, Bench, P, fes_spec, pulse
 
 from spinal.firmware_host.rigs.fes_elbow.limiter import FesLimiter
 from spinal.firmware_host.rigs.fes_elbow.state import NEVER
@@ -135,35 +135,36 @@ def test_no_repetition_times_out_before_one_starts() -> None:
     assert fresh.check(b.now) is None
 
 
-def test_the_frozen_count_starts_from_zero_each_repetition() -> None:
+def test_the_stuck_count_starts_from_zero_each_repetition() -> None:
+    """Nine unmoved pulses in one repetition and nine in the next are not ten."""
     b = Bench()
-    b.state.pulsed_readings = 25
-    b.limiter.start_running(b.now)
-    b.fresh()
-    for _ in range(24):  # the driver counts identical readings after a pulse
-        b.state.pulsed_readings += 1
-        assert b.limiter.check(b.now) is None
-    b.state.pulsed_readings += 1
-    assert b.limiter.check(b.now) == "goniometer frozen: 25 identical readings while pulses were delivered"
+    for _ in range(11):  # pulses 1..10 sent, 1..9 shown unmoved by the readings
+        b.step(CAP)
+    assert not b.safe
+    b.limiter.start_running(b.now)  # the next repetition
+    for _ in range(10):  # pulses sent; the first reading shows the last repetition's 10th pulse
+        b.step(CAP)
+    assert not b.safe, b.sup.transitions
+    b.assert_safe_now(b.step(CAP), "goniometer stuck: 10 pulses")
 
 
 def test_goniometer_age_bound_and_causes() -> None:
     b = Bench()
     b.fresh()
     limit = b.limiter.max_age_ns
-    assert limit == round(2.5 * P)
-    b.state.angle_stamp_ns = b.now - limit
+    assert limit == round(0.5 * P)  # goniometer_max_age_periods 0, + ½ period of wake jitter
+    b.state.reading_tick_ns = b.now - limit
     assert b.limiter.check(b.now) is None
-    b.state.angle_stamp_ns = b.now - limit - 1
-    assert b.limiter.check(b.now) == "goniometer stale: 100.0 ms old > 100.0 ms"
-    b.state.angle_stamp_ns = NEVER
+    b.state.reading_tick_ns = b.now - P
+    assert b.limiter.check(b.now) == "goniometer stale: no reading for 1 tick(s) (40.0 ms)"
+    b.state.reading_tick_ns = NEVER
     assert b.limiter.check(b.now) == "goniometer never received"
     # Figures a millionth apart show only at large ones: a limit of 4,000 s, and a board silent 1,000 s.
     b = Bench(fes_spec(goniometer_max_age_periods=99_999.5))
     b.tick = 200_000
     b.fresh()
-    b.state.angle_stamp_ns = b.now - 4_000_000_000_001
-    assert b.limiter.check(b.now) == "goniometer stale: 4000000.0 ms old > 4000000.0 ms"
+    b.state.reading_tick_ns = b.now - 4_000_000_000_001
+    assert b.limiter.check(b.now) == "goniometer stale: no reading for 100000 tick(s) (4000000.0 ms)"
     b = Bench(fes_spec(goniometer_max_age_periods=99_999.5))
     b.tick = 200_000
     b.fresh()
