@@ -275,8 +275,9 @@ def test_error_numbers_equal_sdk() -> None:
 @pytest.fixture
 def rig(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[sdk.PortHandler, bd.SoftArmBus]]:
     # The SDK waits 2 × its USB latency timer (16 ms, an FTDI setting) + 2 ms for a reply; a pty on a
-    # loaded two-core box can take longer to schedule the emulator's thread, so give it 200 ms.
-    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", 200)
+    # loaded two-core box can take longer to schedule the emulator's thread (200 ms was not enough at a
+    # load average of 20), so give it 2 s: only the two pings that must time out wait that long.
+    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", 1000)
     holder: dict[str, bd.SoftArmBus] = {}
 
     def on_bytes(chunk: bytes) -> None:
