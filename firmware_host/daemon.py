@@ -147,6 +147,8 @@ class Daemon:
         self._now_ns = 0
         self._mailbox: queue.SimpleQueue[tuple[Callable[[int, int], Any], Future[Any]]] = queue.SimpleQueue()
         self._estop_requests: list[str] = []
+        self._control_lost: list[str] = []
+        self.control_faults: list[dict[str, Any]] = []
         self._stop_requested = threading.Event()
         self._done = threading.Event()
         self._end_tick = 1 << 62
@@ -303,6 +305,12 @@ class Daemon:
             for r in self.rigs:
                 for cause in causes:
                     r.sequencer.estop(cause, tick // r.divisor, now)
+        if self._control_lost:
+            causes, self._control_lost = self._control_lost, []
+            for cause in causes:
+                self.control_faults.append({"tick": tick, "t_ns": now, "cause": cause})
+                for r in self.rigs:
+                    r.supervisor.fault(cause, tick // r.divisor, now)
         if not self._mailbox.empty():
             self._run_commands(tick, now)
         if tick >= self._end_tick:
@@ -398,6 +406,11 @@ class Daemon:
     def request_estop(self, cause: str) -> None:
         """Latch an e-stop on every rig at the next tick boundary, and send it to every actuator."""
         self._estop_requests.append(cause)
+
+    def control_lost(self, cause: str) -> None:
+        """The control process died: nothing could stop or arm a rig now, so each latches SAFE at the
+        next tick boundary (signal-safe; the cause goes in the summary)."""
+        self._control_lost.append(cause)
 
     @property
     def finished(self) -> bool:
@@ -538,6 +551,10 @@ class Daemon:
                 load.bus: {"share": round(load.share, 4), "frames_per_s": round(load.frames_per_s, 1)}
                 for load in self.bus_loads
             },
+            "control_lost": [
+                {"tick": f["tick"], "t_s": round((f["t_ns"] - t0) / 1e9, 6), "cause": f["cause"]}
+                for f in self.control_faults
+            ],
             "process": self.process_report.as_dict() if self.process_report else None,
             "process_described": self.process_report.describe() if self.process_report else None,
         }

@@ -156,9 +156,13 @@ def start_live(cfg: DaemonConfig, tmp: Path) -> LiveDaemon:
     from spinal.firmware_host.daemon import Daemon, RunOptions
     from spinal.firmware_host.policy_store import PolicyStore
 
-    # A work budget no test reaches: uploads of tiny chunks would otherwise wait for it (the budget
-    # has tests of its own, in test_control_server.py).
-    control = ControlProcess.start(cfg, limits=ServerLimits(work_per_s=1e6, work_burst=1e6))
+    # A work budget no test reaches: uploads of tiny chunks would otherwise wait for it, and refusals
+    # of wrong tokens for the guess rate (both have tests of their own, in test_control_server.py and
+    # test_control_stops.py).
+    limits = ServerLimits(
+        work_per_s=1e6, work_burst=1e6, open_work_per_s=1e6, open_work_burst=1e6, token_checks_per_s=1e6
+    )
+    control = ControlProcess.start(cfg, limits=limits)
     try:
         assert cfg.store_dir is not None
         options = RunOptions(duration_s=0, telemetry_path=tmp / "live.tlm")

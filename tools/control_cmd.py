@@ -2,7 +2,9 @@
 rollback, activate, shadow, list), printing the daemon's reply or its reason for refusing.
 
 estop, disarm and list need no token (a stop is never refused); the others read it from --token-file
-or from the daemon's config (--config), so they work from any folder. A policy goes to the rig of its
+or from the daemon's config (--config), so they work from any folder. A stop the stream socket does not
+take (turned away, unreachable, no answer within STOP_STREAM_TIMEOUT_S) is sent again as a datagram to
+the daemon's stop socket, which needs no connection. A policy goes to the rig of its
 kind; --rig names the rig where a daemon with several cannot tell (rollback, shadow off) or where only
 one is meant (arm, disarm).
 """
@@ -13,11 +15,21 @@ import argparse
 import json
 import sys
 
-from spinal.firmware_host.control.protocol import TOKEN_OPS, ControlClient, ProtocolError, RequestFailed
+from spinal.firmware_host.control.protocol import (
+    STOP_OPS,
+    TOKEN_OPS,
+    Address,
+    ControlClient,
+    ProtocolError,
+    RequestFailed,
+    send_stop_datagram,
+    stop_datagram_target,
+)
 from spinal.tools.control_target import add_target_arguments, target_address, target_token
 
 OPS = ("list", "arm", "disarm", "estop", "rollback", "activate", "shadow")
 RIG_OPS = ("arm", "disarm", "rollback", "shadow")
+STOP_STREAM_TIMEOUT_S = 2.0  # a stop waits no longer for the stream socket before the datagram goes
 
 
 def add_control_parser(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -66,6 +78,8 @@ def cmd_control(args: argparse.Namespace) -> int:
         request["sha256"] = None if args.op == "shadow" and args.arg == "off" else args.arg
     elif args.op == "estop" and args.arg:
         request["cause"] = args.arg
+    if args.op in STOP_OPS:
+        return _stop(address, args.op, request)
     try:
         with ControlClient(address, token=token) as client:
             reply = client.call(args.op, **request)
@@ -75,7 +89,40 @@ def cmd_control(args: argparse.Namespace) -> int:
     except (OSError, ProtocolError) as exc:
         print(f"spinal control: cannot reach {address}: {exc}", file=sys.stderr)
         return 2
+    _print_reply(reply)
+    return 0
+
+
+def _stop(address: Address, op: str, request: dict[str, object]) -> int:
+    """A stop over the stream socket, and where that does not take it, as a datagram."""
+    try:
+        with ControlClient(address, timeout=STOP_STREAM_TIMEOUT_S) as client:
+            reply = client.call(op, **request)
+        _print_reply(reply)
+        return 0
+    except RequestFailed as exc:
+        if not str(exc).startswith("too many connections"):
+            print(f"spinal control: refused by the daemon: {exc}", file=sys.stderr)
+            return 1
+        why = str(exc)
+    except (OSError, ProtocolError) as exc:
+        why = str(exc) or type(exc).__name__
+    _, target = stop_datagram_target(address)
+    print(f"spinal control: the stream socket at {address} did not take the {op} ({why}): sending it as a "
+          f"datagram to {target}", file=sys.stderr)  # fmt: skip
+    try:
+        reply = send_stop_datagram(address, {"op": op, "id": 1, **request})
+    except (OSError, ProtocolError) as exc:
+        print(f"spinal control: cannot reach {address} nor its stop socket: {exc}", file=sys.stderr)
+        return 2
+    if not reply.get("ok"):
+        print(f"spinal control: refused by the daemon: {reply.get('error')}", file=sys.stderr)
+        return 1
+    _print_reply({**reply, "via": "datagram"})
+    return 0
+
+
+def _print_reply(reply: dict[str, object]) -> None:
     reply.pop("id", None)
     reply.pop("ok", None)
     print(json.dumps(reply, indent=2))
-    return 0

@@ -63,9 +63,12 @@ class _Snapshot:
 class DaemonBridge:
     """Reads the control process's requests; stops, arming and reads answered at once, builds queued."""
 
-    def __init__(self, handle: DaemonHandle, link: Link) -> None:
+    def __init__(self, handle: DaemonHandle, link: Link, on_lost: Callable[[], None] | None = None) -> None:
+        """`on_lost` runs on the reader's thread when the link closes (the caller knows whether it
+        asked for that)."""
         self.handle = handle
         self.link = link
+        self._on_lost = on_lost
         self._status = _Snapshot(handle.status, STATUS_MIN_INTERVAL_S)
         self._telemetry = {
             spec.name: _Snapshot(
@@ -105,7 +108,8 @@ class DaemonBridge:
                 else:
                     self._answer(message, self._handle_now)
         except LinkClosed:
-            pass  # the control process stopped or died: nothing more will come
+            if self._on_lost is not None:  # the control process stopped or died: nothing more will come
+                self._on_lost()
         finally:
             self._builds.put(None)
 

@@ -31,6 +31,7 @@ import socket
 import stat
 import subprocess
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,7 +41,7 @@ from spinal.firmware_host.control.bridge import DaemonBridge
 from spinal.firmware_host.control.calls import LinkCalls
 from spinal.firmware_host.control.handle import DaemonHandle
 from spinal.firmware_host.control.link import Link, LinkClosed
-from spinal.firmware_host.control.protocol import Address, read_token
+from spinal.firmware_host.control.protocol import STOP_SOCKET_SUFFIX, Address, read_token
 from spinal.firmware_host.control.server import DEFAULT_LIMITS, ServerLimits
 from spinal.firmware_host.control.service import ControlService
 from spinal.firmware_host.policy_store import PolicyStore, StoreError
@@ -51,6 +52,8 @@ CONTROL_NICENESS = 10  # the loop's process wins any fight for a core
 READY_TIMEOUT_S = 120.0  # a spawned interpreter importing numpy on a loaded machine
 STOP_TIMEOUT_S = 5.0
 EXPIRE_EVERY_S = 1.0
+LOST_REAP_S = 1.0  # how long the bridge waits for a lost control process's exit status, to say it
+PORT_TRIES = 16  # `listen = HOST:0`: tries at a free port whose UDP twin is free too
 
 
 class ControlError(RuntimeError):
@@ -86,7 +89,8 @@ def control_token(config: DaemonConfig) -> str:
         ) from None
 
 
-def _tcp_listener(listen: str) -> socket.socket:
+def _tcp_listener(listen: str) -> tuple[socket.socket, socket.socket]:
+    """The TCP listener and, on the same address and port, the UDP socket for stop datagrams."""
     try:
         address = Address.parse(listen)
         if address.unix_path is not None:
@@ -95,9 +99,36 @@ def _tcp_listener(listen: str) -> socket.socket:
         raise ControlError(
             f"[control] listen = {listen!r}: {exc}; allowed: HOST:PORT, e.g. 127.0.0.1:7400"
         ) from None
+    family = socket.AF_INET6 if ":" in address.host else socket.AF_INET
+    for _ in range(PORT_TRIES if address.port == 0 else 1):
+        sock = _bind_tcp(listen, address, family)
+        port = sock.getsockname()[1]
+        udp = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            udp.bind((address.host, port))
+        except OSError as exc:
+            udp.close()
+            sock.close()
+            if address.port == 0 and exc.errno == errno.EADDRINUSE:
+                continue  # a free TCP port whose UDP twin is taken: pick another
+            raise ControlError(
+                f"[control] listen = {listen!r}: UDP port {port} (for stop datagrams, beside the TCP "
+                f"port) is {'in use' if exc.errno == errno.EADDRINUSE else exc.strerror or exc}; stop "
+                "what holds it or give another port"
+            ) from None
+        break
+    else:
+        raise ControlError(f"[control] listen = {listen!r}: no free TCP and UDP port pair found")
+    host = sock.getsockname()[0]
+    with contextlib.suppress(ValueError):
+        if not ipaddress.ip_address(host).is_loopback:
+            log.warning("the control channel listens on %s: reachable from other machines", listen)
+    return sock, udp
+
+
+def _bind_tcp(listen: str, address: Address, family: socket.AddressFamily) -> socket.socket:
     try:
-        family = socket.AF_INET6 if ":" in address.host else socket.AF_INET
-        sock = socket.create_server((address.host, address.port), family=family, backlog=64)
+        return socket.create_server((address.host, address.port), family=family, backlog=64)
     except socket.gaierror as exc:
         raise ControlError(
             f"[control] listen = {listen!r}: unknown host ({exc.strerror}); allowed: an address of this "
@@ -113,58 +144,89 @@ def _tcp_listener(listen: str) -> socket.socket:
             f"[control] listen = {listen!r}: cannot listen there ({exc.strerror or exc}); allowed: an "
             "address of this machine, e.g. 127.0.0.1:7400 (loopback, the default)"
         ) from None
-    host = sock.getsockname()[0]
-    with contextlib.suppress(ValueError):
-        if not ipaddress.ip_address(host).is_loopback:
-            log.warning("the control channel listens on %s: reachable from other machines", listen)
-    return sock
 
 
-def _unix_listener(path: Path) -> socket.socket:
-    where = f"[control] unix_socket = {str(path)!r}"
-    if path.exists() or path.is_symlink():
-        if not stat.S_ISSOCK(path.lstat().st_mode):
-            raise ControlError(f"{where}: exists and is not a socket; give a path for a new socket")
-        with socket.socket(socket.AF_UNIX) as probe:
-            try:
-                probe.connect(str(path))
-            except OSError:
-                path.unlink()  # a socket left by a daemon that is gone
-            else:
-                raise ControlError(f"{where}: another daemon is serving on it; stop it or give another path")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+def _unix_socket(path: Path, kind: socket.SocketKind, where: str) -> socket.socket:
+    """A Unix socket bound at `path` (mode 0600), replacing a stale one a daemon that is gone left."""
+    try:
+        if path.exists() or path.is_symlink():
+            if not stat.S_ISSOCK(path.lstat().st_mode):
+                raise ControlError(f"{where}: exists and is not a socket; give a path for a new socket")
+            with socket.socket(socket.AF_UNIX, kind) as probe:
+                try:
+                    probe.connect(str(path))
+                except OSError:
+                    path.unlink()  # a socket left by a daemon that is gone
+                else:
+                    raise ControlError(
+                        f"{where}: another daemon is serving on it; stop it or give another path"
+                    )
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ControlError(
+            f"{where}: cannot make its folder or replace it ({exc.strerror or exc}); give a path in a "
+            "folder this user can write"
+        ) from None
+    sock = socket.socket(socket.AF_UNIX, kind)
     try:
         sock.bind(str(path))
         os.chmod(path, 0o600)
-        sock.listen(64)
+        if kind == socket.SOCK_STREAM:
+            sock.listen(64)
     except OSError as exc:
         sock.close()
         raise ControlError(f"{where}: cannot listen there ({exc.strerror or exc})") from None
     return sock
 
 
-def open_listeners(config: DaemonConfig) -> tuple[list[socket.socket], dict[str, Any]]:
+def stop_socket_path(unix_socket: Path) -> Path:
+    """The Unix datagram socket for stops, beside the stream socket: `spinal.sock` → `spinal.sock.stop`."""
+    return unix_socket.with_name(unix_socket.name + STOP_SOCKET_SUFFIX)
+
+
+@dataclass
+class Sockets:
+    """The control channel's sockets, bound: stream listeners, stop datagram sockets, and where."""
+
+    listeners: list[socket.socket]
+    datagrams: list[socket.socket]
+    where: dict[str, Any]
+
+    def close(self) -> None:
+        """Close every socket and remove the Unix socket files this bound."""
+        for s in [*self.listeners, *self.datagrams]:
+            s.close()
+        for key in ("unix", "stop_unix"):
+            if self.where.get(key):
+                Path(self.where[key]).unlink(missing_ok=True)
+
+
+def open_listeners(config: DaemonConfig) -> Sockets:
     """The [control] sockets, bound and listening, and where they are; ControlError naming the key if not."""
     ctl = config.control
-    listeners: list[socket.socket] = []
-    where: dict[str, Any] = {"tcp": None, "unix": None}
+    sockets = Sockets([], [], {"tcp": None, "unix": None, "stop_udp": None, "stop_unix": None})
     try:
         if ctl.listen:
-            tcp = _tcp_listener(ctl.listen)
-            listeners.append(tcp)
+            tcp, udp = _tcp_listener(ctl.listen)
+            sockets.listeners.append(tcp)
+            sockets.datagrams.append(udp)
             host, port = tcp.getsockname()[:2]
-            where["tcp"] = [str(host), int(port)]
+            sockets.where["tcp"] = sockets.where["stop_udp"] = [str(host), int(port)]
         if ctl.unix_socket is not None:
-            listeners.append(_unix_listener(ctl.unix_socket))
-            where["unix"] = str(ctl.unix_socket)
+            where = f"[control] unix_socket = {str(ctl.unix_socket)!r}"
+            sockets.listeners.append(_unix_socket(ctl.unix_socket, socket.SOCK_STREAM, where))
+            sockets.where["unix"] = str(ctl.unix_socket)
+            stop_path = stop_socket_path(ctl.unix_socket)
+            sockets.datagrams.append(
+                _unix_socket(stop_path, socket.SOCK_DGRAM, f"{where} (its stop socket {stop_path.name})")
+            )
+            sockets.where["stop_unix"] = str(stop_path)
     except ControlError:
-        for s in listeners:
-            s.close()
+        sockets.close()
         raise
-    if not listeners:
+    if not sockets.listeners:
         raise ControlError("[control] has neither listen nor unix_socket: give one, or set enabled = false")
-    return listeners, where
+    return sockets
 
 
 @dataclass(frozen=True)
@@ -188,15 +250,15 @@ def child_main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=boot.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     link = Link(socket.socket(fileno=args.fd))
     config = boot.config
-    listeners: list[socket.socket] = []
+    sockets = Sockets([], [], {})
     try:
         try:
-            listeners, where = open_listeners(config)  # first: a port in use leaves no token file behind
+            sockets = open_listeners(config)  # first: a port in use leaves no token file behind
             token = control_token(config)
         except ControlError as exc:
             link.send({"op": "failed", "error": str(exc)})
             return 2
-        link.send({"op": "ready", **where})
+        link.send({"op": "ready", **sockets.where})
         attach = link.recv()
         if attach.get("op") != "attach":
             return 0
@@ -206,20 +268,17 @@ def child_main(argv: list[str] | None = None) -> int:
         except (OSError, StoreError) as exc:
             link.send({"op": "failed", "error": f"[store] dir = {str(config.store_dir)!r}: {exc}"})
             return 2
-        _serve(link, listeners, store, config, token, boot.limits)
+        _serve(link, sockets, store, config, token, boot.limits)
     except LinkClosed:
         pass  # the daemon's process went away: so do we
     finally:
-        for s in listeners:
-            s.close()
-        if config.control.unix_socket is not None and listeners:
-            config.control.unix_socket.unlink(missing_ok=True)
+        sockets.close()
     return 0
 
 
 def _serve(
     link: Link,
-    listeners: list[socket.socket],
+    sockets: Sockets,
     store: PolicyStore,
     config: DaemonConfig,
     token: str,
@@ -232,10 +291,12 @@ def _serve(
             box[0].server.stop()
 
     calls = LinkCalls(link, on_command, on_closed=lambda: box[0].server.stop())
-    service = ControlService(listeners, calls, store, config, token, limits)
+    service = ControlService(sockets.listeners, calls, store, config, token, limits)
     box.append(service)
     server = service.server
     server.add_reader(link, calls.on_readable)
+    for datagram in sockets.datagrams:
+        server.add_datagram(datagram)
 
     def expire() -> None:
         calls.expire()
@@ -260,9 +321,12 @@ class ControlProcess:
         self._process = process
         self._link = link
         self._bridge: DaemonBridge | None = None
+        self._handle: DaemonHandle | None = None
+        self._stopping = threading.Event()
         tcp = where.get("tcp")
         self.tcp_address: tuple[str, int] | None = (str(tcp[0]), int(tcp[1])) if tcp else None
         self.unix_path: Path | None = Path(where["unix"]) if where.get("unix") else None
+        self.stop_unix_path: Path | None = Path(where["stop_unix"]) if where.get("stop_unix") else None
 
     @classmethod
     def start(
@@ -300,8 +364,31 @@ class ControlProcess:
         the daemon records the config's files there on a first start)."""
         self._link.send({"op": "attach"})
         _expect(self._link, self._process, timeout_s, "serving")
-        self._bridge = DaemonBridge(handle, self._link)
+        self._handle = handle
+        self._bridge = DaemonBridge(handle, self._link, on_lost=self._lost)
         self._bridge.start()
+
+    def _lost(self) -> None:
+        """The link closed without `stop` (the control process died): a fault, latched SAFE on every rig
+        at the next tick, and said once with the process's exit status (bridge's thread)."""
+        if self._stopping.is_set() or self._handle is None:
+            return
+        self._handle.control_lost(f"control process lost (pid {self.pid}): no control channel")
+        try:
+            code: int | None = self._process.wait(LOST_REAP_S)
+        except subprocess.TimeoutExpired:
+            code = None
+        how = (
+            f"exit status {code}"
+            if code is not None and code >= 0
+            else (f"killed by signal {-code}" if code is not None else "still running, its link closed")
+        )
+        log.error(
+            "the control process (pid %d) is gone (%s): every rig is latched SAFE and nothing can arm "
+            "it again; stop the daemon (SIGTERM, or SIGUSR1 for an e-stop) and start it again",
+            self.pid,
+            how,
+        )
 
     @property
     def address(self) -> str:
@@ -320,6 +407,7 @@ class ControlProcess:
 
     def stop(self) -> None:
         """Stop serving and wait for the process to end (killing it if it will not)."""
+        self._stopping.set()
         with contextlib.suppress(LinkClosed):
             self._link.send({"op": "stop"})
         _reap(self._process)

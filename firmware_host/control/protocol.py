@@ -41,6 +41,8 @@ MAX_FRAME_BYTES = 1024 * 1024
 MAX_OPEN_FRAME_BYTES = 16 * 1024
 MAX_POLICY_BYTES = 1 * 1024 * 1024
 MIN_SHA_PREFIX = 8
+MAX_DATAGRAM_BYTES = 1024  # a stop datagram (one msgpack map, no length prefix), and its answer
+STOP_SOCKET_SUFFIX = ".stop"  # the Unix datagram socket beside `unix_socket`
 
 READ_OPS = frozenset({"status", "list", "subscribe"})
 STOP_OPS = frozenset({"estop", "disarm"})
@@ -81,10 +83,16 @@ def read_token(path: Path) -> str:
     return token
 
 
-def encode_frame(message: dict[str, Any], limit: int = MAX_FRAME_BYTES) -> bytes:
+def encode_message(message: dict[str, Any], limit: int) -> bytes:
+    """One map as msgpack, at most `limit` bytes (a datagram is one of these, a frame's body another)."""
     body = msgpack.packb(message, use_bin_type=True)
     if len(body) > limit:
         raise ProtocolError(f"frame of {len(body)} bytes exceeds {limit}")
+    return bytes(body)
+
+
+def encode_frame(message: dict[str, Any], limit: int = MAX_FRAME_BYTES) -> bytes:
+    body = encode_message(message, limit)
     return _LENGTH.pack(len(body)) + body
 
 
@@ -162,6 +170,36 @@ class Address:
 
     def __str__(self) -> str:
         return f"unix:{self.unix_path}" if self.unix_path else f"{self.host}:{self.port}"
+
+
+def stop_datagram_target(address: Address) -> tuple[socket.AddressFamily, Any]:
+    """Where a stop datagram goes for a control address: the UDP port of the same number, or the Unix
+    datagram socket beside the stream socket (`PATH.stop`)."""
+    if address.unix_path is not None:
+        return socket.AF_UNIX, address.unix_path + STOP_SOCKET_SUFFIX
+    family = socket.AF_INET6 if ":" in address.host else socket.AF_INET
+    return family, (address.host, address.port)
+
+
+def send_stop_datagram(
+    address: Address, message: dict[str, Any], timeout_s: float = 0.5, tries: int = 4
+) -> dict[str, Any]:
+    """Send a stop as a datagram (no connection) and return the daemon's answer; the stop is sent again
+    after each `timeout_s` without one (a stop is idempotent). OSError or TimeoutError if none came."""
+    family, target = stop_datagram_target(address)
+    with socket.socket(family, socket.SOCK_DGRAM) as sock:
+        if family == socket.AF_UNIX:
+            sock.bind("")  # an autobound abstract address, so the daemon can answer
+        sock.settimeout(timeout_s)
+        data = encode_message(message, MAX_DATAGRAM_BYTES)
+        for _ in range(tries):
+            sock.sendto(data, target)
+            try:
+                reply, _ = sock.recvfrom(MAX_DATAGRAM_BYTES)
+            except TimeoutError:
+                continue
+            return decode_body(reply, REPLY_LIMITS)
+    raise TimeoutError(f"no answer to the stop datagram sent {tries} times to {target}")
 
 
 class ControlClient:

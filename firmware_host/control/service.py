@@ -10,10 +10,12 @@ small messages ("activate <sha>" once the file is verified and stored).
 from __future__ import annotations
 
 import collections
+import contextlib
 import hashlib
 import hmac
 import logging
 import math
+import os
 import queue
 import socket
 import threading
@@ -29,7 +31,6 @@ from spinal.firmware_host.control.protocol import (
     CHUNK_BYTES,
     MAX_POLICY_BYTES,
     OPS,
-    STOP_OPS,
     TOKEN_OPS,
 )
 from spinal.firmware_host.control.server import DEFAULT_LIMITS, ControlServer, Request, ServerLimits
@@ -57,6 +58,8 @@ TELEMETRY_CACHE_S = 0.01
 SUBSCRIBE_INTERVAL_S = (0.01, 10.0)
 DAEMON_CALL_TIMEOUT_S = 15.0
 MAX_ID_CHARS = 64
+RESTORE_WAIT_S = 120.0  # a bound on waiting for the loop's first tick (a loaded machine is slow)
+STOP_RANK = {"estop": 2, "disarm": 1}  # stops are served before anything else, e-stops first
 _REFUSALS = (PolicyRejected, StoreError, BundleError, DecodeRefused, ValueError, TimeoutError)
 
 
@@ -181,13 +184,12 @@ class ControlService:
         }
         self._stops: dict[tuple[str, str | None], _Stop] = {}
         self._jobs: queue.SimpleQueue[tuple[float, str, dict[str, Any], Reply] | None] = queue.SimpleQueue()
-        self.server = ControlServer(
-            listeners, self.on_request, self.authenticates, limits, urgent=lambda m: m.get("op") in STOP_OPS
-        )
+        self.server = ControlServer(listeners, self.on_request, self.authenticates, limits, urgent=_stop_rank)
         self._worker = threading.Thread(target=self._work, name="control-store", daemon=True)
         store.prune_uploads(keep=UPLOADS_KEPT, max_age_s=UPLOAD_MAX_AGE_S, max_bytes=MAX_POLICY_BYTES)
 
     def start(self) -> None:
+        self._jobs.put((math.inf, "restore_shadows", {}, lambda answer: None))
         self._worker.start()
 
     def stop(self) -> None:
@@ -290,7 +292,8 @@ class ControlService:
             rigs[name] = {**view, "previous": previous} if isinstance(view, dict) else view
         status["rigs"] = rigs
         first = self.config.rigs[0]
-        return {"ok": True, **status, "previous": self.store.previous(first.kind)}
+        control = {"daemon_pid": os.getppid(), "control_pid": os.getpid(), **self.server.counters()}
+        return {"ok": True, **status, "previous": self.store.previous(first.kind), "control": control}
 
     def _subscribe(self, request: Request, request_id: Any, reply: Reply, rig: RigSpec) -> None:
         """Telemetry rows every `interval_s` until the client goes away or the daemon stops."""
@@ -339,6 +342,9 @@ class ControlService:
             if job is None:
                 return
             queued, op, message, reply = job
+            if op == "restore_shadows":
+                self._restore_shadows()
+                continue
             if time.monotonic() - queued > deadline_s:
                 continue  # the server has already told its client it timed out
             try:
@@ -351,6 +357,27 @@ class ControlService:
             if op in TOKEN_OPS:
                 self._status.changed()
             reply(answer)
+
+    def _restore_shadows(self) -> None:
+        """After a restart, each rig's shadow in the store runs again beside its active policy (once the
+        loop ticks: the swap happens at a tick boundary)."""
+        shadows = [(rig, self.store.shadow(rig.kind)) for rig in self.config.rigs]
+        if not any(sha for _, sha in shadows):
+            return
+        end = time.monotonic() + RESTORE_WAIT_S
+        with contextlib.suppress(*_REFUSALS, DaemonRefused):
+            while self._daemon({"op": "status"})["status"].get("tick", 0) == 0 and time.monotonic() < end:
+                time.sleep(0.1)
+        for rig, sha in shadows:
+            if sha is None:
+                continue
+            try:
+                self._daemon({"op": "shadow", "sha256": sha})
+            except (*_REFUSALS, DaemonRefused) as exc:
+                log.error("%s: the stored shadow %s does not run: %s", rig.name, sha[:12], exc)
+            else:
+                log.info("%s: the stored shadow %s runs again", rig.name, sha[:12])
+        self._status.changed()
 
     def _daemon(self, message: dict[str, Any]) -> dict[str, Any]:
         return _daemon_fields(self.calls.call(message, DAEMON_CALL_TIMEOUT_S))
@@ -509,6 +536,11 @@ class ControlService:
         if previous is None:
             raise StoreError(f"nothing to roll back to: no previous policy for rig {rig.name}")
         return self._activate(previous, rollback=True)
+
+
+def _stop_rank(message: dict[str, Any]) -> int:
+    op = message.get("op")
+    return STOP_RANK.get(op, 0) if isinstance(op, str) else 0
 
 
 def _relay(reply: dict[str, Any]) -> dict[str, Any]:
