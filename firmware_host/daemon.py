@@ -416,6 +416,10 @@ class Daemon:
     def finished(self) -> bool:
         return self._done.is_set()
 
+    def safety_state(self) -> str:
+        """Every rig's safety state, comma-separated: cheap, for the control side's stops."""
+        return ",".join(r.supervisor.state.name for r in self.rigs)
+
     def status(self) -> dict[str, Any]:
         """A snapshot for `spinal status`, read from another thread (values may be a tick apart)."""
         loop = self.scheduler.stats.summary() if self.scheduler is not None else {}

@@ -147,9 +147,10 @@ class LiveDaemon:
         return self.summary
 
 
-def start_live(cfg: DaemonConfig, tmp: Path) -> LiveDaemon:
+def start_live(cfg: DaemonConfig, tmp: Path, limits: Any = None) -> LiveDaemon:
     """Start the control process, the daemon on a thread with its store, attach them, start the
-    emulator, and wait for RUNNING: the order `spinal run` uses."""
+    emulator, and wait for RUNNING: the order `spinal run` uses. `limits` (ServerLimits) replaces the
+    test budgets below, e.g. with the shipped ones."""
     from spinal.device_sim.inprocess import EmulatorThread
     from spinal.firmware_host.control.process import ControlProcess
     from spinal.firmware_host.control.server import ServerLimits
@@ -159,7 +160,7 @@ def start_live(cfg: DaemonConfig, tmp: Path) -> LiveDaemon:
     # A work budget no test reaches: uploads of tiny chunks would otherwise wait for it, and refusals
     # of wrong tokens for the guess rate (both have tests of their own, in test_control_server.py and
     # test_control_stops.py).
-    limits = ServerLimits(
+    limits = limits or ServerLimits(
         work_per_s=1e6, work_burst=1e6, open_work_per_s=1e6, open_work_burst=1e6, token_checks_per_s=1e6
     )
     control = ControlProcess.start(cfg, limits=limits)

@@ -191,8 +191,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     def on_signal(signum: int, _frame: object) -> None:
         daemon.request_stop()
 
+    def on_estop(signum: int, _frame: object) -> None:  # the stop that needs no connection at all
+        daemon.request_estop("e-stop by signal SIGUSR1")
+
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGUSR1, on_estop)
     try:
         summary = run()
         add_measured_load(summary, config)

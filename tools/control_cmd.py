@@ -101,11 +101,9 @@ def _stop(address: Address, op: str, request: dict[str, object]) -> int:
         _print_reply(reply)
         return 0
     except RequestFailed as exc:
-        if not str(exc).startswith("too many connections"):
-            print(f"spinal control: refused by the daemon: {exc}", file=sys.stderr)
-            return 1
-        why = str(exc)
-    except (OSError, ProtocolError) as exc:
+        print(f"spinal control: refused by the daemon: {exc}", file=sys.stderr)
+        return 1
+    except (OSError, ProtocolError) as exc:  # ServerRefused among them: "too many connections ..."
         why = str(exc) or type(exc).__name__
     _, target = stop_datagram_target(address)
     print(f"spinal control: the stream socket at {address} did not take the {op} ({why}): sending it as a "

@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 STATUS_MIN_INTERVAL_S = 0.05
 TELEMETRY_MIN_INTERVAL_S = 0.01
 BUILD_MIN_INTERVAL_S = 1.0
-STOP_REPEAT_S = 0.1  # the same stop again within this: answered from the last one, not posted again
+STOP_REPEAT_S = 0.1  # the same stop again within this, the rigs still as it left them: not posted again
 MAX_CAUSE_CHARS = 200
 THREAD_STACK_BYTES = 512 * 1024  # mlockall locks every thread's stack: keep these two small
 _REFUSALS = (CommandRefused, PolicyRejected, StoreError, TimeoutError, ValueError)
@@ -153,6 +153,7 @@ class DaemonBridge:
             and last is not None
             and last[:2] == (op, rig)
             and time.monotonic() - last[2] < STOP_REPEAT_S
+            and h.safety_state() == last[3]
         ):
             return {"state": last[3]}  # a flood of stops costs the loop one per STOP_REPEAT_S
         self._last_stop = None
@@ -168,7 +169,7 @@ class DaemonBridge:
                 else "e-stop from the control channel"
             )
             h.post(lambda tick, now: None)  # the e-stop latches in the same tick, before the mailbox runs
-            state = h.status()["state"]
+            state = h.safety_state()
         self._last_stop = (op, rig, time.monotonic(), state)
         return {"state": state}
 

@@ -68,6 +68,11 @@ class ProtocolError(RuntimeError):
     """A frame that is not a length-prefixed msgpack map, or a connection that ended mid-frame."""
 
 
+class ServerRefused(ProtocolError):
+    """The server refused a frame or the connection itself (an error frame with `id` null, then it hangs
+    up); the message is its reason. A later connection may be served."""
+
+
 class RequestFailed(RuntimeError):
     """The daemon refused a request; the message is its reason, verbatim."""
 
@@ -247,6 +252,8 @@ class ControlClient:
     def call(self, op: str, **args: Any) -> dict[str, Any]:
         request_id = self.send(op, **args)
         reply = self.receive()
+        if reply.get("id") is None and reply.get("ok") is False:
+            raise ServerRefused(str(reply.get("error", "refused")))
         if reply.get("id") != request_id:
             raise ProtocolError(f"reply id {reply.get('id')} does not match request {request_id}")
         if not reply.get("ok"):

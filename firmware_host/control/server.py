@@ -613,7 +613,7 @@ class ControlServer:
         while self._checks and self._guesses.now(now) >= 1.0:
             cost, request = self._checks.popleft()
             c = self._conns.get(request.conn_id)
-            if c is None or c.pending != request.seq:
+            if c is None or c.pending != request.seq or not self._alive(c):
                 continue  # gone, or already told it timed out: no guess was tried
             self._check(c, request.message, now)
             self._enqueue(_class(c), c, cost, request)
@@ -625,8 +625,8 @@ class ControlServer:
             order = []
             for conn_id, (cost, request) in list(queued.items()):
                 c = self._holder(conn_id)
-                if c is None or c.pending != request.seq:
-                    del queued[conn_id]  # gone, or already told it timed out
+                if c is None or c.pending != request.seq or not self._alive(c):
+                    queued.pop(conn_id, None)  # gone, or already told it timed out
                     continue
                 order.append((-c.pending_rank, c.served_at, conn_id, c, cost, request))
             order.sort(key=lambda e: e[:3])
@@ -635,13 +635,28 @@ class ControlServer:
                     break
                 if c.bucket is not None and cls == _OPEN and c.bucket.now(now) <= 0:
                     continue  # this connection has had its share for now
-                del queued[conn_id]
+                queued.pop(conn_id, None)
                 self._spend(c, cls, cost, now)
                 c.served_at = now
                 c.dispatched = True
                 if c.reserve:
                     self.reserve_stops += 1
                 self._on_request(request)
+
+    def _alive(self, c: _Conn) -> bool:
+        """Whether a connection with a request waiting is still there (nothing is read while one waits,
+        so a client that gave up is only seen here); a datagram's sender always is."""
+        if c.address is not None or c.sock is None:
+            return True
+        try:
+            if c.sock.recv(1, socket.MSG_PEEK) != b"":
+                return True
+        except (BlockingIOError, InterruptedError):
+            return True
+        except OSError:
+            pass
+        self._close(c)
+        return False
 
     def _next_release_s(self, now: float) -> float:
         """How long the select may sleep before a queued request can be handed on."""

@@ -53,7 +53,6 @@ POLICY_LIMITS = DecodeLimits(
 UPLOADS_KEPT = 4
 UPLOAD_MAX_AGE_S = 3600.0
 STATUS_CACHE_S = 0.05
-STOP_REPEAT_S = 0.1
 TELEMETRY_CACHE_S = 0.01
 SUBSCRIBE_INTERVAL_S = (0.01, 10.0)
 DAEMON_CALL_TIMEOUT_S = 15.0
@@ -130,31 +129,22 @@ class _Cached:
 
 
 class _Stop:
-    """One kind of stop (of one rig, or of all): one in flight is joined, and a repeat within
-    STOP_REPEAT_S gets the last answer (the stop it repeats has just reached the loop), so a flood of
-    stops reaches the daemon rarely."""
+    """One kind of stop (of one rig, or of all): a stop that arrives while one is in flight joins it
+    (the one in flight reaches the loop after it arrived), so a flood of stops reaches the daemon one at
+    a time; the daemon's bridge answers a repeat from the last one while the rigs are still stopped."""
 
     def __init__(self, calls: LinkCalls) -> None:
         self._calls = calls
         self._waiting: list[Reply] | None = None
-        self._last: tuple[float, dict[str, Any]] | None = None
 
     def ask(self, message: dict[str, Any], callback: Reply) -> None:
         if self._waiting is not None:
             self._waiting.append(callback)
             return
-        if self._last is not None and time.monotonic() - self._last[0] < STOP_REPEAT_S:
-            callback(self._last[1])
-            return
         self._waiting = [callback]
         self._calls.request(message, self._arrived)
 
-    def forget(self) -> None:
-        """The state moved on (armed): the next stop goes to the daemon."""
-        self._last = None
-
     def _arrived(self, reply: dict[str, Any]) -> None:
-        self._last = (time.monotonic(), reply) if reply.get("ok") else None
         waiting, self._waiting = self._waiting or [], None
         for callback in waiting:
             callback(reply)
@@ -227,8 +217,6 @@ class ControlService:
                 return
             name = rig.name if rig is not None else None
             if op == "arm":
-                for stop in self._stops.values():
-                    stop.forget()
                 self.calls.request({"op": "arm", "rig": name}, lambda r: self._changed_then(reply, _relay(r)))
             elif op == "subscribe":
                 self._subscribe(request, request_id, reply, rig)  # type: ignore[arg-type]
