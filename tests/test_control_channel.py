@@ -24,6 +24,8 @@ from bundles import bad_files, default_bytes, padded, variant
 from conftest import FINGER_CONFIG, ROOT, TOKEN, LiveDaemon, live_config, start_live, wait_until
 
 from spinal.firmware_host.config import load_config
+from spinal.firmware_host.control.calls import LinkCalls
+from spinal.firmware_host.control.link import Link
 from spinal.firmware_host.control.process import ControlError, control_token, open_listeners
 from spinal.firmware_host.control.protocol import (
     MAX_OPEN_FRAME_BYTES,
@@ -36,6 +38,8 @@ from spinal.firmware_host.control.protocol import (
     RequestFailed,
     read_frame,
 )
+from spinal.firmware_host.control.service import ControlService
+from spinal.firmware_host.policy_store import PolicyStore
 
 CLIENT_TIMEOUT_S = 60.0
 
@@ -172,6 +176,34 @@ def test_every_token_op_is_refused_without_the_right_token_over_raw_frames(
     live.ensure_running()
 
 
+def test_no_prefix_of_the_token_authenticates_not_even_the_empty_one(
+    live: LiveDaemon, tmp_path: Path
+) -> None:
+    ours, theirs = socket.socketpair()
+    service = ControlService(
+        [],
+        LinkCalls(Link(ours), lambda m: None, lambda: None),
+        PolicyStore(tmp_path / "s"),
+        live.daemon.config,
+        TOKEN,
+    )
+    try:
+        for n in range(len(TOKEN)):
+            assert not service.authenticates({"token": TOKEN[:n]}), f"the first {n} characters"
+        assert not service.authenticates({"token": TOKEN + "x"}) and not service.authenticates({})
+        assert service.authenticates({"token": TOKEN})
+    finally:
+        ours.close()
+        theirs.close()
+    with live.client() as c:
+        c.call("disarm")  # IDLE, so a wrongly accepted arm would show
+    for prefix in ("", TOKEN[:1], TOKEN[:-1]):
+        reply = raw_call(live, {"op": "arm", "id": 3, "token": prefix})
+        assert reply == {"id": 3, "ok": False, "error": "refused: arm needs the daemon's control token"}
+    assert live.state() == "IDLE"
+    live.ensure_running()
+
+
 def test_stops_need_no_token_and_a_wrong_one_does_not_stop_them(live: LiveDaemon) -> None:
     live.ensure_running()
     for token in (None, "wrong"):
@@ -301,6 +333,31 @@ def test_resume_after_a_dropped_connection(live: LiveDaemon) -> None:
     assert reply["sha256"] == sha and not reply["activated"]
     with live.client() as c3:
         assert sha in [p["sha256"] for p in c3.call("list")["policies"]]
+
+
+def test_a_chunk_past_the_announced_size_is_refused_and_nothing_is_appended(live: LiveDaemon) -> None:
+    data = variant(123.0, name="past-its-size")
+    sha, size = hashlib.sha256(data).hexdigest(), len(data)
+
+    def chunk(c: ControlClient, offset: int, piece: bytes) -> int:
+        return int(
+            c.call("upload_chunk", upload_id=sha, offset=offset, data=piece, crc32=zlib.crc32(piece))[
+                "offset"
+            ]
+        )
+
+    with live.client() as c:
+        assert c.call("upload_begin", size=size, sha256=sha)["offset"] == 0
+        with pytest.raises(
+            RequestFailed, match=f"chunk at 0..{size + 1} is outside the announced size {size}"
+        ):
+            chunk(c, 0, data + b"x")
+        assert chunk(c, 0, data[:10]) == 10
+        with pytest.raises(RequestFailed, match=f"chunk at 10..{size + 1} is outside the announced size"):
+            chunk(c, 10, data[10:] + b"x")
+        assert c.call("upload_begin", size=size, sha256=sha)["offset"] == 10, "nothing was appended"
+        assert chunk(c, 10, data[10:]) == size
+        assert c.call("upload_commit", upload_id=sha)["sha256"] == sha
 
 
 def test_a_frame_larger_than_the_open_cap_is_refused_before_authentication(live: LiveDaemon) -> None:
@@ -507,6 +564,24 @@ def test_an_activation_and_a_rollback_survive_a_restart_on_the_same_store(tmp_pa
         third.stop()
 
 
+def test_a_shadow_survives_a_restart_on_the_same_store(tmp_path: Path) -> None:
+    cfg = live_config(tmp_path, "control-shadow-restart", store=tmp_path / "store", unix_socket=None)
+    first = start_live(cfg, tmp_path)
+    try:
+        with first.client() as c:
+            shadowed = upload(c, variant(170.0, name="shadow-170"), shadow=True)["sha256"]
+    finally:
+        first.stop()
+    second = start_live(cfg, tmp_path)
+    try:
+        assert store_state(second)[2] == shadowed, "the store still names it"
+        wait_until(
+            lambda: (status(second)["shadow"] or {}).get("sha256") == shadowed, "it runs in shadow again"
+        )
+    finally:
+        second.stop()
+
+
 def test_start_up_problems_get_one_line_each(tmp_path: Path) -> None:
     taken = socket.create_server(("127.0.0.1", 0))
     port = taken.getsockname()[1]
@@ -529,6 +604,11 @@ def test_start_up_problems_get_one_line_each(tmp_path: Path) -> None:
             f"[control] unix_socket = '{not_a_socket}': exists and is not",
         ),
         "nothing": ({"listen": "", "unix_socket": None}, "[control] has neither listen nor unix_socket"),
+        "unix-folder": (
+            {"unix_socket": not_a_socket / "run" / "spinal.sock"},
+            f"[control] unix_socket = '{not_a_socket / 'run' / 'spinal.sock'}': cannot make its folder or "
+            "replace it (",
+        ),
     }
     try:
         for name, (control, reason) in cases.items():

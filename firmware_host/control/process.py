@@ -303,8 +303,8 @@ def _serve(
         server.call_later(EXPIRE_EVERY_S, expire)
 
     server.call_later(EXPIRE_EVERY_S, expire)
-    service.start()
     link.send({"op": "serving"})
+    service.start()  # after: the store worker may ask the daemon for things at once
     try:
         server.serve()
     finally:
