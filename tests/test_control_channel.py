@@ -673,3 +673,22 @@ def test_the_client_in_docs_control_md_works_as_written(
     with live.client() as c:
         c.call("disarm")
     live.ensure_running()
+
+
+def test_the_stop_datagram_in_docs_control_md_works_as_written(live: LiveDaemon) -> None:
+    import re
+
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / "control.md").read_text(), re.S)
+    block = next(b for b in blocks if "SOCK_DGRAM" in b)
+    host, port = live.control.tcp_address
+    live.ensure_running()
+    code = block.replace('("127.0.0.1", 7400)', f'("{host}", {port})')
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=CLIENT_TIMEOUT_S
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "{'id': 1, 'ok': True, 'state': 'ESTOP'}" and live.state() == "ESTOP"
+    assert control_causes(live)[-1] == "hand in the rig"
+    with live.client() as c:
+        c.call("disarm")
+    live.ensure_running()

@@ -18,9 +18,12 @@ docs/control.md describes every op with its replies and errors.
 Limits (the server is in `server.py`): a connection may send frames of at most MAX_OPEN_FRAME_BYTES
 until one of its requests carries the right token, then MAX_FRAME_BYTES, and has one request in hand
 at a time; a frame must arrive within 10 s of its first byte and is answered within 30 s; at most 32
-connections; all of them share a budget of work per second (stops are served first); policy files
-are at most MAX_POLICY_BYTES. A refusal of a frame is one error frame with `id` null, then the server
-hangs up.
+connections, 16 of them without the token, and 16 more where only a stop is served; all of them share a
+budget of work per second (stops have their own, and go first); wrong tokens are checked at a bounded
+rate; policy files are at most MAX_POLICY_BYTES. A refusal of a frame is one error frame with `id`
+null, then the server hangs up (the client raises ServerRefused). A stop may also come as a datagram
+(one msgpack map, at most MAX_DATAGRAM_BYTES) to the stop socket: UDP on the TCP port's number, or
+`PATH.stop` beside the Unix socket; `send_stop_datagram` sends one.
 """
 
 from __future__ import annotations
