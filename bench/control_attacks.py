@@ -1,21 +1,39 @@
-"""Attacks on the control channel against a real-time finger daemon (issue 6): for each attack, one
-run of the daemon driving the emulated finger at 200 Hz, with a quiet stretch and then an attack
-stretch of equal length; the loop's figures come from the run's own telemetry.
+"""Attacks on the control channel against a real-time finger daemon (issues 6 and 14): for each attack,
+one run of the daemon driving the emulated finger at 200 Hz, with a quiet stretch and then an attack
+stretch of equal length; the loop's figures come from the run's own telemetry, and in both stretches a
+prober process sends an e-stop once a second and measures how long it takes to reach the wire.
 
 Attacks (the attacker is a separate process; each repeats for the whole stretch):
-  big_frame      an unauthenticated 4 MiB frame (a msgpack array of 4.2 million empty maps), every 0.5 s
-  idle_200       200 idle connections held open (reopened when the server closes them)
-  slow_client    a request sent one byte per second, over and over
-  large_policy   the largest policy the channel accepts, committed and activated again and again
-  list_store     unauthenticated `list`, back to back, against a store of 16 largest-size policies
-  bomb_upload    a 16 MiB msgpack bomb upload, and one at the size cap, back to back
-Each stretch also asks for `status` once a second, to show the channel still answers.
+  big_frame        an unauthenticated 4 MiB frame (a msgpack array of 4.2 million empty maps), every 0.5 s
+  idle_200         200 idle connections held open (reopened when the server closes them)
+  slow_client      a request sent one byte per second, over and over
+  large_policy     the largest policy the channel accepts, committed and activated again and again
+  list_store       unauthenticated `list`, back to back, against a store of 16 largest-size policies
+  bomb_upload      a 16 MiB msgpack bomb upload, and one at the size cap, back to back
+  subscribers_64   64 tokenless `subscribe` (interval 10 s) that never read
+  token_holders_64 32 connections that sent one request with the token and idle, and 32 that connect
+                   and send nothing (every slot and the stop reserve held)
+  half_frames_64   64 connections holding the first bytes of a frame
+  slow_readers_64  64 tokenless `subscribe` every 10 ms that never read
+  connect_hold_64  64 connections that connect and send nothing
+  hostile_64       all of the above kinds at once: 16 subscribers, 16 token holders, 8 half frames,
+                   8 slow readers, 16 silent
+  status_spam      16 tokenless connections sending `status` back to back
+  wrong_tokens     10 clients trying wrong tokens as fast as they are answered
+  kill_control     kill -9 of the control process after the quiet stretch (no attack stretch): how long
+                   until SAFE is on the wire
+(The 64-connection kinds are tests/control_hostile.py's, reopened whenever the server closes one.)
 
-The emulated boards run in their own process behind an SLCAN adapter on a pty, as real boards
-would (`--emulator inproc` puts the emulator thread back in the daemon's process).
+Stop-to-wire: the prober stamps the wall clock, sends `estop` as `spinal control estop` does (a fresh
+stream connection; a datagram to the stop socket if the stream does not take it), and the daemon's CAN
+log (python-can's writer, wall-clock stamps taken as each frame is handed to the bus) gives the first
+Estop frame after it; p50/p99/max per stretch, against the target of one period (5 ms). The prober then
+disarms and re-arms over a token connection it holds from the start. It also times `status` over a
+tokenless connection and over the token connection, four times a second.
 
 Pass (per attack): missed deadlines no more than the quiet stretch's, no SAFE in the attack stretch,
-and wake-lateness p99 within 2 × the quiet p99 + 20 µs.
+wake-lateness p99 within 2 × the quiet p99 + 20 µs, and every e-stop of the stretch on the wire within
+one period.
 
     .venv/bin/python -m bench.control_attacks [--duration 60] [--attack NAME ...] [--emulator inproc]
 """
@@ -27,6 +45,7 @@ import contextlib
 import hashlib
 import json
 import os
+import signal
 import socket
 import struct
 import subprocess
@@ -39,6 +58,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import can
 import msgpack
 import numpy as np
 
@@ -46,9 +66,25 @@ from bench.common import FINGER, ROOT, emit, finger_config, machine
 from spinal.firmware_host.config import DaemonConfig
 
 TOKEN = "bench-token"
-ATTACKS = ("big_frame", "idle_200", "slow_client", "large_policy", "list_store", "bomb_upload")
+HOSTILE = {
+    "subscribers_64": {"subscriber": 64},
+    "token_holders_64": {"token_idle": 32, "connect_hold": 32},
+    "half_frames_64": {"half_frame": 64},
+    "slow_readers_64": {"slow_reader": 64},
+    "connect_hold_64": {"connect_hold": 64},
+    "hostile_64": {"subscriber": 16, "token_idle": 16, "half_frame": 8, "slow_reader": 8, "connect_hold": 16},
+    "status_spam": {"status_spam": 16},
+    "wrong_tokens": {"guesser": 10},
+}
+ATTACKS = (
+    "big_frame", "idle_200", "slow_client", "large_policy", "list_store", "bomb_upload", *HOSTILE,
+    "kill_control",
+)  # fmt: skip
 STORE_POLICIES = 16
 BUILD_TICKS = 20  # 100 ms at 200 Hz: longer than building the largest policy takes
+PERIOD_MS = 5.0  # the finger at 200 Hz: the stop-to-wire target
+PROBE_EVERY_S = 1.0
+STATUS_EVERY_S = 0.25
 
 
 # -- the attacker (its own process) ---------------------------------------------------------------
@@ -119,6 +155,8 @@ class Attacker:
 
     def run(self) -> dict[str, Any]:
         end = time.monotonic() + self.duration_s
+        if self.name in HOSTILE:
+            return self._hostile(end)
         stop = threading.Event()
         prober = threading.Thread(target=self._probe_status, args=(stop,), daemon=True)
         prober.start()
@@ -134,6 +172,25 @@ class Attacker:
             "status_failed": self.status_failed,
             "swap_ticks": [r["tick"] for r in self.replies if "tick" in r],
         }
+
+    def _hostile(self, end: float) -> dict[str, Any]:
+        sys.path.insert(0, str(ROOT / "tests"))
+        from control_hostile import Hostile
+
+        host, port = self.address.rsplit(":", 1)
+        started = time.monotonic()
+        hostile = Hostile((host, int(port)), TOKEN, HOSTILE[self.name])
+        held = hostile.held_count()
+        time.sleep(max(0.0, end - time.monotonic()))
+        result = hostile.close()
+        elapsed = time.monotonic() - started
+        counts = result["counts"]
+        out: dict[str, Any] = {"attack": self.name, "held_at_start": held, **result, "swap_ticks": []}
+        if "guess_answered" in counts or self.name == "wrong_tokens":
+            out["wrong_tokens_answered_per_s"] = round(counts.get("guess_answered", 0) / elapsed, 2)
+        if "status_answered" in counts:
+            out["spam_status_answered_per_s"] = round(counts["status_answered"] / elapsed, 1)
+        return out
 
     def _probe_status(self, stop: threading.Event) -> None:
         from spinal.firmware_host.control.protocol import ControlClient
@@ -243,6 +300,77 @@ class Attacker:
                 self.count("cap_bomb_refused" if "exceeds max_array_len" in str(exc) else f"other:{exc}"[:80])
 
 
+def prober_main(args: argparse.Namespace) -> None:
+    """Until stdin closes: an e-stop every PROBE_EVERY_S while RUNNING (then disarm and re-arm over a
+    token connection held from the start), and `status` timed over a tokenless connection and over the
+    token connection; prints every record as one JSON line at the end."""
+    from spinal.firmware_host.control.protocol import Address, ControlClient
+    from spinal.tools.control_cmd import send_stop
+
+    address = Address.parse(args.to)
+    done = threading.Event()
+    threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
+    stops: list[dict[str, Any]] = []
+    status: list[tuple[float, str, float]] = []
+    failures: list[tuple[float, str]] = []
+    holder = ControlClient(address, token=TOKEN, timeout=30.0)
+    holder.connect()
+    holder.call("status", token=TOKEN)  # authenticated from here on: never evicted
+    state = ""
+    plain: ControlClient | None = None
+    next_stop = time.monotonic() + PROBE_EVERY_S
+    print(json.dumps({"ready": True}), flush=True)
+    while not done.wait(STATUS_EVERY_S):
+        for kind in ("token", "tokenless"):
+            try:
+                if kind == "tokenless" and plain is None:
+                    plain = ControlClient(address, timeout=10.0)
+                    plain.connect()
+                client = holder if kind == "token" else plain
+                assert client is not None
+                t = time.perf_counter()
+                state = client.call("status")["state"]
+                status.append((time.time(), kind, 1e3 * (time.perf_counter() - t)))
+            except Exception as exc:  # evicted, refused, timed out: count it, reconnect next time
+                failures.append((time.time(), f"status_{kind}:{type(exc).__name__}"))
+                if kind == "tokenless" and plain is not None:
+                    plain.close()
+                    plain = None
+                elif kind == "token":
+                    with contextlib.suppress(Exception):
+                        holder.connect()
+                        holder.call("status", token=TOKEN)
+        if state in ("SAFE", "IDLE"):  # a stall of a loaded machine: arm again, and count it
+            failures.append((time.time(), f"rearm_after:{state}"))
+            with contextlib.suppress(Exception):
+                holder.call("arm")
+            continue
+        if time.monotonic() < next_stop or state != "RUNNING":
+            continue
+        next_stop = time.monotonic() + PROBE_EVERY_S
+        sent = time.time()
+        t = time.perf_counter()
+        try:
+            reply, why = send_stop(address, "estop", {"cause": "bench probe"})
+            via = "stream" if why is None else "datagram"
+            stops.append(
+                {
+                    "sent": sent,
+                    "reply_ms": 1e3 * (time.perf_counter() - t),
+                    "state": reply.get("state"),
+                    "via": via,
+                }
+            )
+        except Exception as exc:  # a stop that did not get through is the figure this bench is for
+            stops.append({"sent": sent, "failed": f"{type(exc).__name__}: {exc}"})
+        try:
+            holder.call("disarm")
+            holder.call("arm")
+        except Exception as exc:
+            failures.append((time.time(), f"rearm:{type(exc).__name__}"))
+    print(json.dumps({"stops": stops, "status": status, "failures": failures}), flush=True)
+
+
 def attacker_main(args: argparse.Namespace) -> None:
     attacker = Attacker(args.attacker, args.to, args.duration)
     attacker.prepare()
@@ -316,46 +444,70 @@ def _run_attack(
     from spinal.firmware_host.policy_store import PolicyStore
     from spinal.rt.telemetry import read_telemetry
 
-    ctl = ControlConfig(listen="127.0.0.1:0", token=TOKEN)
+    ctl = ControlConfig(listen="127.0.0.1:0", unix_socket=tmp / "spinal.sock", token=TOKEN)
     cfg = replace(base, store_dir=tmp / "store", control=ctl)
+    can_log = tmp / f"{name}.can.log"
     control = ControlProcess.start(cfg)
-    daemon = Daemon(
-        cfg, RunOptions(duration_s=0, telemetry_path=tmp / f"{name}.tlm"), store=PolicyStore(tmp / "store")
-    )
+    options = RunOptions(duration_s=0, telemetry_path=tmp / f"{name}.tlm", can_log=can_log)
+    daemon = Daemon(cfg, options, store=PolicyStore(tmp / "store"))
     control.attach(daemon)
     rig = daemon.rigs[0]
     thread = threading.Thread(target=daemon.run, name="daemon", daemon=True)
     thread.start()
     start_emulator()
-    attacker = None
+    attacker = prober = None
+    result: dict[str, Any] = {"swap_ticks": []}
+    kill: dict[str, Any] = {}
     try:
-        while rig.supervisor.state.name != "RUNNING":
-            time.sleep(0.01)
-        attacker = subprocess.Popen(
-            [sys.executable, "-m", "bench.control_attacks", "--attacker", name, "--to", control.address,
-             "--duration", str(duration_s)],
+        _ensure_running(rig, control.address, wait_first_s=30.0)
+        if name != "kill_control":
+            attacker = subprocess.Popen(
+                [sys.executable, "-m", "bench.control_attacks", "--attacker", name, "--to", control.address,
+                 "--duration", str(duration_s)],
+                cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+            )  # fmt: skip
+            assert attacker.stdin is not None and attacker.stdout is not None
+            json.loads(attacker.stdout.readline())
+        prober = subprocess.Popen(
+            [sys.executable, "-m", "bench.control_attacks", "--prober", "--to", control.address],
             cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
-        assert attacker.stdin is not None and attacker.stdout is not None
-        json.loads(attacker.stdout.readline())
+        assert prober.stdin is not None and prober.stdout is not None
+        json.loads(prober.stdout.readline())
         time.sleep(1.0)  # let the attacker's start-up settle before the quiet stretch
         _ensure_running(rig, control.address)
         cpu0 = _cpu_s(control.pid)
-        q0 = rig.rig_tick
+        q0, qw0 = rig.rig_tick, time.time()
         time.sleep(duration_s)
-        q1 = rig.rig_tick
-        cpu1 = _cpu_s(control.pid)
-        _ensure_running(rig, control.address)
-        a0 = rig.rig_tick
-        attacker.stdin.write("go\n")
-        attacker.stdin.flush()
-        result = json.loads(attacker.stdout.readline())
-        a1 = rig.rig_tick
-        cpu2 = _cpu_s(control.pid)
-        attacker.wait(timeout=60)
+        q1, qw1 = rig.rig_tick, time.time()
+        cpu1 = cpu2 = _cpu_s(control.pid)
+        a0 = a1 = q1
+        aw0 = aw1 = qw1
+        if attacker is not None:
+            _ensure_running(rig, control.address)
+            a0, aw0 = rig.rig_tick, time.time()
+            attacker.stdin.write("go\n")  # type: ignore[union-attr]
+            attacker.stdin.flush()  # type: ignore[union-attr]
+            result = json.loads(attacker.stdout.readline())  # type: ignore[union-attr]
+            a1, aw1 = rig.rig_tick, time.time()
+            cpu2 = _cpu_s(control.pid)
+            attacker.wait(timeout=60)
+        prober.stdin.close()
+        probed = json.loads(prober.stdout.readline())
+        prober.wait(timeout=60)
+        if name == "kill_control":
+            _ensure_running(rig, control.address)
+            time.sleep(0.5)
+            kill = {"wall": time.time(), "mono": time.monotonic(), "tick": rig.rig_tick}
+            os.kill(control.pid, signal.SIGKILL)
+            end = time.monotonic() + 10.0
+            while rig.supervisor.state.name != "SAFE" and time.monotonic() < end:
+                time.sleep(0.001)
+            time.sleep(0.5)
     finally:
-        if attacker is not None and attacker.poll() is None:
-            attacker.kill()
+        for proc in (attacker, prober):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
         daemon.request_stop()
         thread.join(timeout=30)
         control.stop()
@@ -365,19 +517,55 @@ def _run_attack(
     safe_quiet = [t["cause"] for t in transitions if t["to"] == "SAFE" and q0 <= t["tick"] <= q1]
     safe_attack = [t["cause"] for t in transitions if t["to"] == "SAFE" and a0 <= t["tick"] <= a1]
     limit = 2 * quiet["lateness_p99_us"] + 20.0
+    frames = list(can.LogReader(str(can_log)))
+    stops_quiet = stop_to_wire(probed["stops"], frames, qw0, qw1)
     figures: dict[str, Any] = {
         "attack": name,
         "duration_s": duration_s,
         "emulator": emulator,
-        "quiet": {**quiet, "safe": safe_quiet, "control_cpu_s": round(cpu1 - cpu0, 2)},
-        "under_attack": {**attack, "safe": safe_attack, "control_cpu_s": round(cpu2 - cpu1, 2)},
-        "p99_limit_us": round(limit, 1),
-        "attacker": {k: v for k, v in result.items() if k not in ("attack", "swap_ticks")},
-        "pass": {
-            "misses": attack["misses"] <= quiet["misses"],
-            "no_safe": not safe_attack,
-            "p99": attack["lateness_p99_us"] <= limit,
+        "quiet": {
+            **quiet,
+            "safe": safe_quiet,
+            "control_cpu_s": round(cpu1 - cpu0, 2),
+            "stop_to_wire_ms": stops_quiet,
+            "status_ms": status_latency(probed["status"], qw0, qw1),
+            "prober_failures": failures_in(probed["failures"], qw0, qw1),
         },
+        "p99_limit_us": round(limit, 1),
+        "pass": {},
+    }
+    if name == "kill_control":
+        after = [t for t in rig.supervisor.summary() if t["to"] == "SAFE" and t["t_s"] >= kill["mono"]]
+        figures["kill_control"] = {
+            "safe_cause": after[0]["cause"] if after else None,
+            "kill_to_link_closed_ms": round(
+                1e3 * (daemon.control_faults[0]["heard_ns"] / 1e9 - kill["mono"]), 2
+            )
+            if daemon.control_faults
+            else None,
+            "kill_to_safe_transition_ms": round(1e3 * (after[0]["t_s"] - kill["mono"]), 2) if after else None,
+            "kill_to_floor_on_wire_ms": floor_on_wire_ms(frames, kill["wall"]),
+            "summary_control_lost": daemon.control_faults[:1] and daemon.control_faults[0]["cause"],
+        }
+        figures["pass"] = {"safe": bool(after) and "control process lost" in after[0]["cause"]}
+        return figures
+    stops_attack = stop_to_wire(probed["stops"], frames, aw0, aw1)
+    figures["under_attack"] = {
+        **attack,
+        "safe": safe_attack,
+        "control_cpu_s": round(cpu2 - cpu1, 2),
+        "stop_to_wire_ms": stops_attack,
+        "status_ms": status_latency(probed["status"], aw0, aw1),
+        "prober_failures": failures_in(probed["failures"], aw0, aw1),
+    }
+    figures["attacker"] = {k: v for k, v in result.items() if k not in ("attack", "swap_ticks")}
+    figures["pass"] = {
+        "misses": attack["misses"] <= quiet["misses"],
+        "no_safe": not safe_attack,
+        "p99": attack["lateness_p99_us"] <= limit,
+        "stops_on_the_wire_within_one_period": stops_attack["n"] > 0
+        and stops_attack["missing"] == 0
+        and stops_attack["max"] <= PERIOD_MS,
     }
     swaps = result["swap_ticks"]
     if swaps:
@@ -395,18 +583,117 @@ def _run_attack(
     return figures
 
 
-def _ensure_running(rig: Any, address: str) -> None:
-    """Re-arm after a SAFE (a stall of a shared machine now and then), so both stretches start RUNNING;
-    every SAFE is still reported."""
+def _percentiles(values: list[float]) -> dict[str, Any]:
+    if not values:
+        return {"n": 0}
+    v = np.asarray(values)
+    return {
+        "n": len(values),
+        "p50": round(float(np.percentile(v, 50)), 2),
+        "p99": round(float(np.percentile(v, 99)), 2),
+        "max": round(float(v.max()), 2),
+    }
+
+
+def _is_cmd(m: can.Message, cmd: int) -> bool:
+    from spinal.firmware_host.protocols import cansimple as cs
+
+    return not m.is_rx and not m.is_extended_id and cs.split_id(m.arbitration_id)[1] == cmd
+
+
+def stop_to_wire(
+    stops: list[dict[str, Any]], frames: list[can.Message], t0: float, t1: float
+) -> dict[str, Any]:
+    """For each e-stop sent in [t0, t1): ms from its send to the first Estop frame the daemon put on the
+    bus after it (the CAN log's stamp); how many got no reply or reached no wire within 1 s."""
+    from spinal.firmware_host.protocols import cansimple as cs
+
+    estops = np.sort([m.timestamp for m in frames if _is_cmd(m, cs.Cmd.ESTOP)])
+    latencies, missing, failed, via = [], 0, 0, {"stream": 0, "datagram": 0}
+    for stop in stops:
+        if not t0 <= stop["sent"] < t1:
+            continue
+        if "failed" in stop:
+            failed += 1
+            continue
+        via[stop["via"]] += 1
+        i = int(np.searchsorted(estops, stop["sent"]))
+        if i < len(estops) and estops[i] - stop["sent"] < 1.0:
+            latencies.append(1e3 * float(estops[i] - stop["sent"]))
+        else:
+            missing += 1
+    reply = [s["reply_ms"] for s in stops if t0 <= s["sent"] < t1 and "reply_ms" in s]
+    return {
+        **_percentiles(latencies),
+        "missing": missing,
+        "failed": failed,
+        "via": via,
+        "within_one_period": int(sum(v <= PERIOD_MS for v in latencies)),
+        "reply_ms": _percentiles(reply),
+    }
+
+
+def status_latency(records: list[list[Any]], t0: float, t1: float) -> dict[str, Any]:
+    """`status` round trips in [t0, t1), over the prober's token connection and a tokenless one."""
+    return {
+        kind: _percentiles([ms for t, k, ms in records if k == kind and t0 <= t < t1])
+        for kind in ("token", "tokenless")
+    }
+
+
+def failures_in(records: list[list[Any]], t0: float, t1: float) -> dict[str, int]:
+    """The prober's failed requests in [t0, t1), by what failed (a tokenless status evicted, ...)."""
+    out: dict[str, int] = {}
+    for t, what in records:
+        if t0 <= t < t1:
+            out[what] = out.get(what, 0) + 1
+    return out
+
+
+def floor_on_wire_ms(frames: list[can.Message], t_kill: float) -> float | None:
+    """ms from the kill until every axis that was pulling above its floor had its torque command at
+    the floor on the wire (the floor: the least torque the daemon ever commanded that axis)."""
+    from spinal.firmware_host.protocols import cansimple as cs
+
+    by_node: dict[int, list[tuple[float, float]]] = {}
+    for m in frames:
+        if _is_cmd(m, cs.Cmd.SET_INPUT_TORQUE):
+            decoded = cs.decode(m.arbitration_id, m.data)
+            if isinstance(decoded, cs.Decoded):
+                node = cs.split_id(m.arbitration_id)[0]
+                by_node.setdefault(node, []).append((m.timestamp, float(decoded.msg.input_torque)))
+    reached = []
+    for series in by_node.values():
+        floor = min(v for _, v in series)
+        before = [v for t, v in series if t < t_kill]
+        if not before or before[-1] <= floor + 1e-6:
+            continue  # at its floor already: says nothing
+        at_floor = [t for t, v in series if t >= t_kill and v <= floor + 1e-6]
+        if not at_floor:
+            return None
+        reached.append(at_floor[0])
+    return round(1e3 * (max(reached) - t_kill), 2) if reached else None
+
+
+def _ensure_running(rig: Any, address: str, wait_first_s: float = 0.0) -> None:
+    """RUNNING, arming again after a SAFE (a stall of a shared machine now and then), so both stretches
+    start RUNNING; every SAFE is still reported. `wait_first_s`: how long the daemon's own arming after
+    its warm-up may take first. Bounded: a rig that does not come up is reported by the stretch."""
     from spinal.firmware_host.control.protocol import ControlClient
 
-    if rig.supervisor.state.name == "RUNNING":
-        return
-    with ControlClient(address, token=TOKEN, timeout=30.0) as c:
-        c.call("arm")
-    end = time.monotonic() + 10.0
-    while rig.supervisor.state.name != "RUNNING" and time.monotonic() < end:
+    end = time.monotonic() + wait_first_s
+    while rig.supervisor.state.name not in ("RUNNING", "SAFE") and time.monotonic() < end:
         time.sleep(0.01)
+    for _ in range(3):
+        if rig.supervisor.state.name == "RUNNING":
+            return
+        with ControlClient(address, token=TOKEN, timeout=30.0) as c:
+            if rig.supervisor.state.name == "ESTOP":
+                c.call("disarm")
+            c.call("arm")
+        end = time.monotonic() + 10.0
+        while rig.supervisor.state.name != "RUNNING" and time.monotonic() < end:
+            time.sleep(0.01)
 
 
 def main() -> None:
@@ -417,10 +704,14 @@ def main() -> None:
         "--emulator", choices=("process", "inproc"), default="process", help="where the boards run"
     )
     ap.add_argument("--attacker", choices=ATTACKS, help=argparse.SUPPRESS)
+    ap.add_argument("--prober", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--to", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.attacker:
         attacker_main(args)
+        return
+    if args.prober:
+        prober_main(args)
         return
     print(json.dumps({"machine": machine(), "build": build_cost_of_the_largest_policy()}), flush=True)
     ok = True

@@ -147,7 +147,7 @@ class Daemon:
         self._now_ns = 0
         self._mailbox: queue.SimpleQueue[tuple[Callable[[int, int], Any], Future[Any]]] = queue.SimpleQueue()
         self._estop_requests: list[str] = []
-        self._control_lost: list[str] = []
+        self._control_lost: list[tuple[str, int]] = []  # cause, when it was heard (ns)
         self.control_faults: list[dict[str, Any]] = []
         self._stop_requested = threading.Event()
         self._done = threading.Event()
@@ -307,8 +307,8 @@ class Daemon:
                     r.sequencer.estop(cause, tick // r.divisor, now)
         if self._control_lost:
             causes, self._control_lost = self._control_lost, []
-            for cause in causes:
-                self.control_faults.append({"tick": tick, "t_ns": now, "cause": cause})
+            for cause, heard_ns in causes:
+                self.control_faults.append({"tick": tick, "t_ns": now, "heard_ns": heard_ns, "cause": cause})
                 for r in self.rigs:
                     r.supervisor.fault(cause, tick // r.divisor, now)
         if not self._mailbox.empty():
@@ -410,7 +410,7 @@ class Daemon:
     def control_lost(self, cause: str) -> None:
         """The control process died: nothing could stop or arm a rig now, so each latches SAFE at the
         next tick boundary (signal-safe; the cause goes in the summary)."""
-        self._control_lost.append(cause)
+        self._control_lost.append((cause, self.clock.now_ns()))
 
     @property
     def finished(self) -> bool:
@@ -556,7 +556,12 @@ class Daemon:
                 for load in self.bus_loads
             },
             "control_lost": [
-                {"tick": f["tick"], "t_s": round((f["t_ns"] - t0) / 1e9, 6), "cause": f["cause"]}
+                {
+                    "tick": f["tick"],
+                    "t_s": round((f["t_ns"] - t0) / 1e9, 6),
+                    "heard_t_s": round((f["heard_ns"] - t0) / 1e9, 6),
+                    "cause": f["cause"],
+                }
                 for f in self.control_faults
             ],
             "process": self.process_report.as_dict() if self.process_report else None,

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
 from spinal.firmware_host.control.protocol import (
     STOP_OPS,
@@ -65,7 +66,7 @@ def cmd_control(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         print(f"spinal control: {exc}", file=sys.stderr)
         return 2
-    request: dict[str, object] = {}
+    request: dict[str, Any] = {}
     if args.rig is not None:
         if args.op not in RIG_OPS:
             print(f"spinal control: --rig is for {', '.join(RIG_OPS)}, not {args.op}", file=sys.stderr)
@@ -93,34 +94,40 @@ def cmd_control(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stop(address: Address, op: str, request: dict[str, object]) -> int:
-    """A stop over the stream socket, and where that does not take it, as a datagram."""
+def send_stop(address: Address, op: str, request: dict[str, Any]) -> tuple[dict[str, Any], str | None]:
+    """A stop over the stream socket, or where that does not take it, as a datagram to the stop socket:
+    the reply, and why the stream did not take it (None if it did). RequestFailed if the daemon refused
+    it, OSError or ProtocolError if neither way reached it."""
     try:
         with ControlClient(address, timeout=STOP_STREAM_TIMEOUT_S) as client:
-            reply = client.call(op, **request)
-        _print_reply(reply)
-        return 0
+            return client.call(op, **request), None
+    except (OSError, ProtocolError) as exc:  # ServerRefused among them: "too many connections ..."
+        why = str(exc) or type(exc).__name__
+    reply = send_stop_datagram(address, {"op": op, "id": 1, **request})
+    if not reply.get("ok"):
+        raise RequestFailed(str(reply.get("error") or "refused"))
+    return reply, why
+
+
+def _stop(address: Address, op: str, request: dict[str, Any]) -> int:
+    try:
+        reply, why = send_stop(address, op, request)
     except RequestFailed as exc:
         print(f"spinal control: refused by the daemon: {exc}", file=sys.stderr)
         return 1
-    except (OSError, ProtocolError) as exc:  # ServerRefused among them: "too many connections ..."
-        why = str(exc) or type(exc).__name__
-    _, target = stop_datagram_target(address)
-    print(f"spinal control: the stream socket at {address} did not take the {op} ({why}): sending it as a "
-          f"datagram to {target}", file=sys.stderr)  # fmt: skip
-    try:
-        reply = send_stop_datagram(address, {"op": op, "id": 1, **request})
     except (OSError, ProtocolError) as exc:
         print(f"spinal control: cannot reach {address} nor its stop socket: {exc}", file=sys.stderr)
         return 2
-    if not reply.get("ok"):
-        print(f"spinal control: refused by the daemon: {reply.get('error')}", file=sys.stderr)
-        return 1
-    _print_reply({**reply, "via": "datagram"})
+    if why is not None:
+        _, target = stop_datagram_target(address)
+        print(f"spinal control: the stream socket at {address} did not take the {op} ({why}): sent it as a "
+              f"datagram to {target}", file=sys.stderr)  # fmt: skip
+        reply = {**reply, "via": "datagram"}
+    _print_reply(reply)
     return 0
 
 
-def _print_reply(reply: dict[str, object]) -> None:
+def _print_reply(reply: dict[str, Any]) -> None:
     reply.pop("id", None)
     reply.pop("ok", None)
     print(json.dumps(reply, indent=2))
