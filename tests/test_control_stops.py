@@ -180,7 +180,8 @@ def test_the_command_line_sends_a_stop_as_a_datagram_when_the_stream_turns_it_aw
                 assert main(["control", "estop", "no slot left", "--to", to]) == 0
                 out, err = capsys.readouterr()
                 assert json.loads(out) == {"state": "ESTOP", "via": "datagram"}
-                assert "did not take the estop (too many connections (at most 2)" in err
+                # why, as the client saw it: the refusal, or (a loaded machine) the hang-up before it
+                assert "did not take the estop (" in err and "): sent it as a datagram to " in err
                 wire.wait_for_estop(sent, f"datagram to {to}")
     finally:
         live.stop()

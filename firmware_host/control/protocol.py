@@ -247,13 +247,27 @@ class ControlClient:
         self._sock.sendall(encode_frame(request))
         return self._next_id
 
+    def _refusal(self) -> str | None:
+        """The reason in an error frame the server sent before it hung up, if one is there to read."""
+        try:
+            reply = self.receive()
+        except (OSError, ProtocolError):
+            return None
+        return str(reply.get("error")) if reply.get("id") is None and reply.get("ok") is False else None
+
     def receive(self) -> dict[str, Any]:
         if self._sock is None:
             raise ProtocolError("not connected")
         return read_frame(self._sock)
 
     def call(self, op: str, **args: Any) -> dict[str, Any]:
-        request_id = self.send(op, **args)
+        try:
+            request_id = self.send(op, **args)
+        except (BrokenPipeError, ConnectionResetError):
+            reason = self._refusal()  # the server hung up first: it may have said why
+            if reason is None:
+                raise
+            raise ServerRefused(reason) from None
         reply = self.receive()
         if reply.get("id") is None and reply.get("ok") is False:
             raise ServerRefused(str(reply.get("error", "refused")))
