@@ -28,6 +28,7 @@ from spinal.firmware_host.config import DaemonConfig
 from spinal.firmware_host.control.protocol import (
     Address,
     ControlClient,
+    ProtocolError,
     RequestFailed,
     ServerRefused,
     send_stop_datagram,
@@ -111,12 +112,18 @@ def guarded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveDaemon]:
 
 
 def running(live: LiveDaemon) -> None:
-    """RUNNING again after a stop, through the daemon's own handle (the channel is under attack)."""
-    if live.state() == "ESTOP":
-        live.daemon.disarm()
-    if live.state() != "RUNNING":
-        live.daemon.arm()
-    wait_until(lambda: live.state() == "RUNNING", "RUNNING again")
+    """RUNNING again after a stop, through the daemon's own handle (the channel is under attack), arming
+    as often as a loaded machine needs (an arming that times out ends in SAFE)."""
+
+    def armed() -> bool:
+        state = live.state()
+        if state == "ESTOP":
+            live.daemon.disarm()
+        elif state in ("SAFE", "IDLE"):
+            live.daemon.arm()
+        return live.state() == "RUNNING"
+
+    wait_until(armed, "RUNNING again")
 
 
 def stop_by(live: LiveDaemon, how: str, capsys: pytest.CaptureFixture[str]) -> str:
@@ -220,9 +227,9 @@ def kill_the_control_process(tmp_path: Path) -> dict[str, Any]:
     live.daemon.control_lost = noted  # type: ignore[method-assign]
     try:
         with wire_of(live) as wire:
-            live.ensure_running()
-            time.sleep(0.2)
-            pulls = any(max(v) > FLOOR_MA + 50 for v in wire.torques_ma(0.0).values())
+            live.ensure_running(
+                lambda: any(max(v) > FLOOR_MA + 50 for v in wire.torques_ma(0.0).values()), "pulling"
+            )
             pid = live.control.pid
             killed = time.monotonic()
             os.kill(pid, signal.SIGKILL)
@@ -235,7 +242,7 @@ def kill_the_control_process(tmp_path: Path) -> dict[str, Any]:
     finally:
         summary = live.stop()
     return {
-        "pid": pid, "killed": killed, "heard": heard[0], "pulls": pulls, "after": after,
+        "pid": pid, "killed": killed, "heard": heard[0], "after": after,
         "state_later": state_later, "transitions": transitions, "summary": summary,
         "fault": live.daemon.control_faults[0],
     }  # fmt: skip
@@ -253,7 +260,6 @@ def test_killing_the_control_process_latches_safe_within_two_periods(
             got = kill_the_control_process(tmp_path / f"attempt-{attempt}")
         cause = f"control process lost (pid {got['pid']}): no control channel"
         heard_at, heard_tick = got["heard"]
-        assert got["pulls"], "the policy was pulling before the kill: the floor afterwards means something"
         assert got["fault"]["tick"] - heard_tick <= 2, (
             "applied within two periods of the daemon hearing of it"
         )
@@ -295,14 +301,18 @@ def test_sigusr1_to_spinal_run_is_an_estop(tmp_path: Path) -> None:
     )  # fmt: skip
     try:
 
-        def state() -> str:
+        def state(arm: bool = False) -> str:
+            """Its state; with `arm`, armed again after a SAFE (an arming a loaded machine timed out)."""
             try:
-                with ControlClient(f"unix:{tmp_path / 's.sock'}", timeout=5.0) as c:
-                    return str(c.call("status")["state"])
-            except (OSError, RequestFailed):
+                with ControlClient(f"unix:{tmp_path / 's.sock'}", token=TOKEN, timeout=5.0) as c:
+                    now = str(c.call("status")["state"])
+                    if arm and now == "SAFE":
+                        c.call("arm")
+                    return now
+            except (OSError, ProtocolError, RequestFailed):
                 return "unreachable"
 
-        wait_until(lambda: state() == "RUNNING", "spinal run RUNNING")
+        wait_until(lambda: state(arm=True) == "RUNNING", "spinal run RUNNING")
         run.send_signal(signal.SIGUSR1)
         wait_until(lambda: state() == "ESTOP", "ESTOP after SIGUSR1")
         run.send_signal(signal.SIGTERM)
