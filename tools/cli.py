@@ -477,7 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
         "process (`spinal sim serve`) behind USB-adapter ptys, as a bench would.",
         epilog="exit status: 0 clean run; 2 refused to start (config, policy or bus); 3 a rig latched SAFE; "
         "4 arming timed out; 5 e-stop; 6 a bus was lost; 1 an internal error. When several apply, the "
-        "highest in this order wins: bus lost, e-stop, arming timeout, SAFE.",
+        "highest in this order wins: bus lost, e-stop, arming timeout, SAFE. Signals: SIGINT or SIGTERM "
+        "finish the run; SIGUSR1 e-stops every rig (a stop that needs no connection); a control process "
+        "that dies latches every rig SAFE.",
     )
     run.add_argument("config", help="TOML config, e.g. configs/finger.toml")
     run.add_argument(
