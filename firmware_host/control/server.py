@@ -511,7 +511,7 @@ class ControlServer:
         self._release()
         if c.pending == request.seq and not c.dispatched and c.id in self._conns:
             self.requests_queued += 1
-            if check and request in (r for _, r in self._checks):
+            if check and any(r is request for _, r in self._checks):
                 self.token_checks_held += 1
 
     def _check(self, c: _Conn, message: dict[str, Any], now: float) -> None:
