@@ -12,6 +12,7 @@ import os
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -112,6 +113,11 @@ def _apply_run_overrides(config, args: argparse.Namespace):  # type: ignore[no-u
     return config
 
 
+def _estop_on_sigusr1(daemon: Any) -> None:
+    """SIGUSR1 e-stops every rig: the stop that needs no connection and no control process."""
+    signal.signal(signal.SIGUSR1, lambda signum, frame: daemon.request_estop("e-stop by signal SIGUSR1"))
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from spinal.firmware_host.config import ConfigError, load_config
     from spinal.firmware_host.daemon import Daemon, DaemonError, RunOptions
@@ -175,6 +181,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 emulator_thread = EmulatorThread(config)
             daemon = Daemon(config, options, store=store)
             run = daemon.run
+            _estop_on_sigusr1(daemon)  # before the channel serves: whoever can reach it can signal too
             if control is not None:
                 control.attach(daemon)  # after the daemon recorded its starting policies in the store
             if emulator_thread is not None:
@@ -191,12 +198,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     def on_signal(signum: int, _frame: object) -> None:
         daemon.request_stop()
 
-    def on_estop(signum: int, _frame: object) -> None:  # the stop that needs no connection at all
-        daemon.request_estop("e-stop by signal SIGUSR1")
-
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGUSR1, on_estop)
+    _estop_on_sigusr1(daemon)
     try:
         summary = run()
         add_measured_load(summary, config)
