@@ -148,6 +148,8 @@ class Daemon:
         self._now_ns = 0
         self._mailbox: queue.SimpleQueue[tuple[Callable[[int, int], Any], Future[Any]]] = queue.SimpleQueue()
         self._estop_requests: list[str] = []
+        self._control_lost: list[tuple[str, int]] = []  # cause, when it was heard (ns)
+        self.control_faults: list[dict[str, Any]] = []
         self._stop_requested = threading.Event()
         self._done = threading.Event()
         self._end_tick = 1 << 62
@@ -305,6 +307,12 @@ class Daemon:
             for r in self.rigs:
                 for cause in causes:
                     r.sequencer.estop(cause, tick // r.divisor, now)
+        if self._control_lost:
+            causes, self._control_lost = self._control_lost, []
+            for cause, heard_ns in causes:
+                self.control_faults.append({"tick": tick, "t_ns": now, "heard_ns": heard_ns, "cause": cause})
+                for r in self.rigs:
+                    r.supervisor.fault(cause, tick // r.divisor, now)
         if not self._mailbox.empty():
             self._run_commands(tick, now)
         if tick >= self._end_tick:
@@ -401,9 +409,18 @@ class Daemon:
         """Latch an e-stop on every rig at the next tick boundary, and send it to every actuator."""
         self._estop_requests.append(cause)
 
+    def control_lost(self, cause: str) -> None:
+        """The control process died: nothing could stop or arm a rig now, so each latches SAFE at the
+        next tick boundary (signal-safe; the cause goes in the summary)."""
+        self._control_lost.append((cause, self.clock.now_ns()))
+
     @property
     def finished(self) -> bool:
         return self._done.is_set()
+
+    def safety_state(self) -> str:
+        """Every rig's safety state, comma-separated: cheap, for the control side's stops."""
+        return ",".join(r.supervisor.state.name for r in self.rigs)
 
     def status(self) -> dict[str, Any]:
         """A snapshot for `spinal status`, read from another thread (values may be a tick apart)."""
@@ -546,6 +563,15 @@ class Daemon:
                 load.bus: {"share": round(load.share, 4), "frames_per_s": round(load.frames_per_s, 1)}
                 for load in self.bus_loads
             },
+            "control_lost": [
+                {
+                    "tick": f["tick"],
+                    "t_s": round((f["t_ns"] - t0) / 1e9, 6),
+                    "heard_t_s": round((f["heard_ns"] - t0) / 1e9, 6),
+                    "cause": f["cause"],
+                }
+                for f in self.control_faults
+            ],
             "process": self.process_report.as_dict() if self.process_report else None,
             "process_described": self.process_report.describe() if self.process_report else None,
             "can_log": self.can_log,

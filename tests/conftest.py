@@ -169,18 +169,23 @@ class LiveDaemon:
         return self.summary
 
 
-def start_live(cfg: DaemonConfig, tmp: Path) -> LiveDaemon:
+def start_live(cfg: DaemonConfig, tmp: Path, limits: Any = None) -> LiveDaemon:
     """Start the control process, the daemon on a thread with its store, attach them, start the
-    emulator, and wait for RUNNING: the order `spinal run` uses."""
+    emulator, and wait for RUNNING: the order `spinal run` uses. `limits` (ServerLimits) replaces the
+    test budgets below, e.g. with the shipped ones."""
     from spinal.device_sim.inprocess import EmulatorThread
     from spinal.firmware_host.control.process import ControlProcess
     from spinal.firmware_host.control.server import ServerLimits
     from spinal.firmware_host.daemon import Daemon, RunOptions
     from spinal.firmware_host.policy_store import PolicyStore
 
-    # A work budget no test reaches: uploads of tiny chunks would otherwise wait for it (the budget
-    # has tests of its own, in test_control_server.py).
-    control = ControlProcess.start(cfg, limits=ServerLimits(work_per_s=1e6, work_burst=1e6))
+    # A work budget no test reaches: uploads of tiny chunks would otherwise wait for it, and refusals
+    # of wrong tokens for the guess rate (both have tests of their own, in test_control_server.py and
+    # test_control_stops.py).
+    limits = limits or ServerLimits(
+        work_per_s=1e6, work_burst=1e6, open_work_per_s=1e6, open_work_burst=1e6, token_checks_per_s=1e6
+    )
+    control = ControlProcess.start(cfg, limits=limits)
     try:
         assert cfg.store_dir is not None
         options = RunOptions(duration_s=0, telemetry_path=tmp / "live.tlm")

@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 STATUS_MIN_INTERVAL_S = 0.05
 TELEMETRY_MIN_INTERVAL_S = 0.01
 BUILD_MIN_INTERVAL_S = 1.0
-STOP_REPEAT_S = 0.1  # the same stop again within this: answered from the last one, not posted again
+STOP_REPEAT_S = 0.1  # the same stop again within this, the rigs still as it left them: not posted again
 MAX_CAUSE_CHARS = 200
 THREAD_STACK_BYTES = 512 * 1024  # mlockall locks every thread's stack: keep these two small
 _REFUSALS = (CommandRefused, PolicyRejected, StoreError, TimeoutError, ValueError)
@@ -63,9 +63,12 @@ class _Snapshot:
 class DaemonBridge:
     """Reads the control process's requests; stops, arming and reads answered at once, builds queued."""
 
-    def __init__(self, handle: DaemonHandle, link: Link) -> None:
+    def __init__(self, handle: DaemonHandle, link: Link, on_lost: Callable[[], None] | None = None) -> None:
+        """`on_lost` runs on the reader's thread when the link closes (the caller knows whether it
+        asked for that)."""
         self.handle = handle
         self.link = link
+        self._on_lost = on_lost
         self._status = _Snapshot(handle.status, STATUS_MIN_INTERVAL_S)
         self._telemetry = {
             spec.name: _Snapshot(
@@ -105,7 +108,8 @@ class DaemonBridge:
                 else:
                     self._answer(message, self._handle_now)
         except LinkClosed:
-            pass  # the control process stopped or died: nothing more will come
+            if self._on_lost is not None:  # the control process stopped or died: nothing more will come
+                self._on_lost()
         finally:
             self._builds.put(None)
 
@@ -149,6 +153,7 @@ class DaemonBridge:
             and last is not None
             and last[:2] == (op, rig)
             and time.monotonic() - last[2] < STOP_REPEAT_S
+            and h.safety_state() == last[3]
         ):
             return {"state": last[3]}  # a flood of stops costs the loop one per STOP_REPEAT_S
         self._last_stop = None
@@ -164,7 +169,7 @@ class DaemonBridge:
                 else "e-stop from the control channel"
             )
             h.post(lambda tick, now: None)  # the e-stop latches in the same tick, before the mailbox runs
-            state = h.status()["state"]
+            state = h.safety_state()
         self._last_stop = (op, rig, time.monotonic(), state)
         return {"state": state}
 

@@ -10,10 +10,12 @@ small messages ("activate <sha>" once the file is verified and stored).
 from __future__ import annotations
 
 import collections
+import contextlib
 import hashlib
 import hmac
 import logging
 import math
+import os
 import queue
 import socket
 import threading
@@ -29,7 +31,6 @@ from spinal.firmware_host.control.protocol import (
     CHUNK_BYTES,
     MAX_POLICY_BYTES,
     OPS,
-    STOP_OPS,
     TOKEN_OPS,
 )
 from spinal.firmware_host.control.server import DEFAULT_LIMITS, ControlServer, Request, ServerLimits
@@ -52,11 +53,12 @@ POLICY_LIMITS = DecodeLimits(
 UPLOADS_KEPT = 4
 UPLOAD_MAX_AGE_S = 3600.0
 STATUS_CACHE_S = 0.05
-STOP_REPEAT_S = 0.1
 TELEMETRY_CACHE_S = 0.01
 SUBSCRIBE_INTERVAL_S = (0.01, 10.0)
 DAEMON_CALL_TIMEOUT_S = 15.0
 MAX_ID_CHARS = 64
+RESTORE_WAIT_S = 120.0  # a bound on waiting for the loop's first tick (a loaded machine is slow)
+STOP_RANK = {"estop": 2, "disarm": 1}  # stops are served before anything else, e-stops first
 _REFUSALS = (PolicyRejected, StoreError, BundleError, DecodeRefused, ValueError, TimeoutError)
 
 
@@ -127,31 +129,22 @@ class _Cached:
 
 
 class _Stop:
-    """One kind of stop (of one rig, or of all): one in flight is joined, and a repeat within
-    STOP_REPEAT_S gets the last answer (the stop it repeats has just reached the loop), so a flood of
-    stops reaches the daemon rarely."""
+    """One kind of stop (of one rig, or of all): a stop that arrives while one is in flight joins it
+    (the one in flight reaches the loop after it arrived), so a flood of stops reaches the daemon one at
+    a time; the daemon's bridge answers a repeat from the last one while the rigs are still stopped."""
 
     def __init__(self, calls: LinkCalls) -> None:
         self._calls = calls
         self._waiting: list[Reply] | None = None
-        self._last: tuple[float, dict[str, Any]] | None = None
 
     def ask(self, message: dict[str, Any], callback: Reply) -> None:
         if self._waiting is not None:
             self._waiting.append(callback)
             return
-        if self._last is not None and time.monotonic() - self._last[0] < STOP_REPEAT_S:
-            callback(self._last[1])
-            return
         self._waiting = [callback]
         self._calls.request(message, self._arrived)
 
-    def forget(self) -> None:
-        """The state moved on (armed): the next stop goes to the daemon."""
-        self._last = None
-
     def _arrived(self, reply: dict[str, Any]) -> None:
-        self._last = (time.monotonic(), reply) if reply.get("ok") else None
         waiting, self._waiting = self._waiting or [], None
         for callback in waiting:
             callback(reply)
@@ -181,13 +174,12 @@ class ControlService:
         }
         self._stops: dict[tuple[str, str | None], _Stop] = {}
         self._jobs: queue.SimpleQueue[tuple[float, str, dict[str, Any], Reply] | None] = queue.SimpleQueue()
-        self.server = ControlServer(
-            listeners, self.on_request, self.authenticates, limits, urgent=lambda m: m.get("op") in STOP_OPS
-        )
+        self.server = ControlServer(listeners, self.on_request, self.authenticates, limits, urgent=_stop_rank)
         self._worker = threading.Thread(target=self._work, name="control-store", daemon=True)
         store.prune_uploads(keep=UPLOADS_KEPT, max_age_s=UPLOAD_MAX_AGE_S, max_bytes=MAX_POLICY_BYTES)
 
     def start(self) -> None:
+        self._jobs.put((math.inf, "restore_shadows", {}, lambda answer: None))
         self._worker.start()
 
     def stop(self) -> None:
@@ -225,8 +217,6 @@ class ControlService:
                 return
             name = rig.name if rig is not None else None
             if op == "arm":
-                for stop in self._stops.values():
-                    stop.forget()
                 self.calls.request({"op": "arm", "rig": name}, lambda r: self._changed_then(reply, _relay(r)))
             elif op == "subscribe":
                 self._subscribe(request, request_id, reply, rig)  # type: ignore[arg-type]
@@ -290,7 +280,8 @@ class ControlService:
             rigs[name] = {**view, "previous": previous} if isinstance(view, dict) else view
         status["rigs"] = rigs
         first = self.config.rigs[0]
-        return {"ok": True, **status, "previous": self.store.previous(first.kind)}
+        control = {"daemon_pid": os.getppid(), "control_pid": os.getpid(), **self.server.counters()}
+        return {"ok": True, **status, "previous": self.store.previous(first.kind), "control": control}
 
     def _subscribe(self, request: Request, request_id: Any, reply: Reply, rig: RigSpec) -> None:
         """Telemetry rows every `interval_s` until the client goes away or the daemon stops."""
@@ -339,6 +330,9 @@ class ControlService:
             if job is None:
                 return
             queued, op, message, reply = job
+            if op == "restore_shadows":
+                self._restore_shadows()
+                continue
             if time.monotonic() - queued > deadline_s:
                 continue  # the server has already told its client it timed out
             try:
@@ -351,6 +345,27 @@ class ControlService:
             if op in TOKEN_OPS:
                 self._status.changed()
             reply(answer)
+
+    def _restore_shadows(self) -> None:
+        """After a restart, each rig's shadow in the store runs again beside its active policy (once the
+        loop ticks: the swap happens at a tick boundary)."""
+        shadows = [(rig, self.store.shadow(rig.kind)) for rig in self.config.rigs]
+        if not any(sha for _, sha in shadows):
+            return
+        end = time.monotonic() + RESTORE_WAIT_S
+        with contextlib.suppress(*_REFUSALS, DaemonRefused):
+            while self._daemon({"op": "status"})["status"].get("tick", 0) == 0 and time.monotonic() < end:
+                time.sleep(0.1)
+        for rig, sha in shadows:
+            if sha is None:
+                continue
+            try:
+                self._daemon({"op": "shadow", "sha256": sha})
+            except (*_REFUSALS, DaemonRefused) as exc:
+                log.error("%s: the stored shadow %s does not run: %s", rig.name, sha[:12], exc)
+            else:
+                log.info("%s: the stored shadow %s runs again", rig.name, sha[:12])
+        self._status.changed()
 
     def _daemon(self, message: dict[str, Any]) -> dict[str, Any]:
         return _daemon_fields(self.calls.call(message, DAEMON_CALL_TIMEOUT_S))
@@ -509,6 +524,11 @@ class ControlService:
         if previous is None:
             raise StoreError(f"nothing to roll back to: no previous policy for rig {rig.name}")
         return self._activate(previous, rollback=True)
+
+
+def _stop_rank(message: dict[str, Any]) -> int:
+    op = message.get("op")
+    return STOP_RANK.get(op, 0) if isinstance(op, str) else 0
 
 
 def _relay(reply: dict[str, Any]) -> dict[str, Any]:
