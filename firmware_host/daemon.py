@@ -30,7 +30,7 @@ from spinal.firmware_host.policy_loader import (
 )
 from spinal.firmware_host.policy_store import PolicyStore
 from spinal.firmware_host.rig import BuildContext, RigSpec
-from spinal.firmware_host.rig_run import PolicySlot, RigRun
+from spinal.firmware_host.rig_run import RigRun
 from spinal.firmware_host.shadow import ShadowRun
 from spinal.firmware_host.supervisor import SafetyState
 from spinal.firmware_host.transports.bus_load import BusLoad, FrameFlow, SerialLoad, bus_load, serial_load
@@ -191,6 +191,8 @@ class Daemon:
                         telemetry_capacity=config.telemetry_capacity,
                         lockstep=options.lockstep,
                         header=self._telemetry_header(spec, runtime, loaded[spec.name]),
+                        rigs_in_loop=len(config.rigs),
+                        loop_priority=loop_priority,
                     )
                 )
         except (TransportError, SerialError, OSError) as exc:
@@ -213,11 +215,12 @@ class Daemon:
         trust = rig_trust(spec)
         store = self.store
         base_hz = self.config.loop.base_hz
+        n_rigs = len(self.config.rigs)
         if use_store and store is not None:
             sha = store.active(spec.kind)
             if sha is not None:
                 try:
-                    loaded = load_for_rig(store.get(sha), spec, base_hz, trust)
+                    loaded = load_for_rig(store.get(sha), spec, base_hz, trust, rigs_in_loop=n_rigs)
                 except PolicyRejected as exc:
                     self.policy_notes[spec.name] = f"the store's active policy {sha[:12]} is refused ({exc})"
                     log.error(
@@ -240,7 +243,7 @@ class Daemon:
         except OSError as exc:
             raise DaemonError(f"cannot read policy file {spec.policy.path}: {exc.strerror or exc}") from None
         try:
-            loaded = load_for_rig(data, spec, base_hz, trust)
+            loaded = load_for_rig(data, spec, base_hz, trust, rigs_in_loop=n_rigs)
         except PolicyRejected as exc:
             raise DaemonError(f"policy {spec.policy.path}: {exc}") from None
         self.policy_notes.setdefault(spec.name, f"the config's policy file {spec.policy.path.name}")
@@ -355,18 +358,22 @@ class Daemon:
     def activate(self, loaded: LoadedPolicy) -> int:
         """Swap a rig's running policy at a tick boundary: reference swaps only, nothing built on the loop."""
         run = self.rig(loaded.rig)
-        slot = PolicySlot(loaded, since_tick=0)
+        slot = run.new_slot(loaded)
         record = loaded.describe()
 
         def swap(tick: int, now: int) -> int:
             run.swap(slot, record)
             return tick
 
-        return int(self.post(swap))
+        try:
+            return int(self.post(swap))
+        except TimeoutError:
+            slot.call.close()
+            raise
 
     def set_shadow(self, loaded: LoadedPolicy | None, rig: str | None = None) -> int:
         run = self.rig(loaded.rig if loaded is not None else rig)
-        shadow = ShadowRun(loaded, run.signals.actuated_spec) if loaded is not None else None
+        shadow = ShadowRun(loaded, run.signals.actuated_spec, run.timing) if loaded is not None else None
         return int(self.post(lambda tick, now: (run.set_shadow(shadow), tick)[1]))
 
     def arm(self, rig: str | None = None) -> str:
@@ -490,6 +497,7 @@ class Daemon:
             shas = {}
             try:
                 for r in self.rigs:
+                    r.close()
                     shas[r.name] = r.ring.close()
             finally:
                 self._close_ports()

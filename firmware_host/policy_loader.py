@@ -2,15 +2,20 @@
 
 Every path that can make a policy runnable (the config's file at start, an upload's commit, a
 rollback, `spinal policy verify --config`) goes through `load_policy`, so a policy is either refused
-with one specific reason or comes back ready to swap in: executor built, names bound, limits set.
+with one specific reason or comes back ready to swap in: executor built, names bound, limits set, and
+its step timed on representative observations within its share of the loop's tick.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from spinal.firmware_host.binding import Binding, BindingError, bind
+from spinal.firmware_host.policy_runner import step_budget_ns
 from spinal.firmware_host.rig import EnvelopeError, RigSpec
 from spinal.policies.base import Policy
 from spinal.policies.bundle import Bundle, BundleError, unpack_bundle
@@ -42,6 +47,8 @@ class LoadedPolicy:
     binding: Binding
     limits: Any
     rig: str
+    budget_ns: int = 0  # its share of the tick
+    step_ns: int = 0  # its worst step at load (CPU time)
 
     @property
     def sha256(self) -> str:
@@ -57,6 +64,7 @@ class LoadedPolicy:
             "sha256": self.sha256,
             "payload_sha256": self.bundle.payload_sha256,
             "signed_by": self.bundle.signature.key_id if self.bundle.signature else None,
+            "step_ms_at_load": round(self.step_ns / 1e6, 4),
         }
 
 
@@ -79,10 +87,52 @@ def check_trust(bundle: Bundle, trust: TrustPolicy) -> None:
         raise PolicyRejected(f"signed by untrusted key {bundle.signature.key_id}")
 
 
+# The step is timed on this many observations (after one untimed warm-up step), worst case kept.
+PROBE_STEPS = 12
+
+
+def probe_observations(policy: Policy, n_obs: int) -> np.ndarray:
+    """Observations to time a step on: zeros, ones and seeded values of either sign up to 100, and
+    whatever the executor calls typical of its input (an ONNX network's normalisation: mean and ±3σ)."""
+    rng = np.random.default_rng(0)
+    rows = [np.zeros(n_obs), np.ones(n_obs), *rng.uniform(-100.0, 100.0, (2, n_obs))]
+    typical = getattr(policy, "typical_observations", None)
+    if typical is not None:
+        rows += list(typical())
+    return np.array(rows)
+
+
+def time_step(policy: Policy, n_obs: int, n_act: int, budget_ns: int) -> int:
+    """The worst CPU time of a step over PROBE_STEPS representative observations (stopping at the first
+    over `budget_ns`); CPU time, so a loaded machine does not refuse a policy that fits."""
+    rows = probe_observations(policy, n_obs)
+    out = np.zeros(n_act)
+    worst = 0
+    try:
+        policy.step(rows[0], 0, out)
+        for k in range(PROBE_STEPS):
+            t0 = time.thread_time_ns()
+            policy.step(rows[k % len(rows)], k + 1, out)
+            worst = max(worst, time.thread_time_ns() - t0)
+            if worst > budget_ns:
+                break
+    except Exception as exc:  # a step that raises on a plausible observation would latch SAFE on the rig
+        raise PolicyRejected(
+            f"policy step raised {type(exc).__name__} on a representative observation: {exc}"
+        ) from None
+    return worst
+
+
 def load_for_rig(
-    data: bytes, spec: RigSpec, base_hz: float, trust: TrustPolicy | None = None
+    data: bytes,
+    spec: RigSpec,
+    base_hz: float,
+    trust: TrustPolicy | None = None,
+    *,
+    rigs_in_loop: int = 1,
 ) -> LoadedPolicy:
-    """Verify `data` completely for this rig; raises PolicyRejected with the reason."""
+    """Verify `data` completely for this rig, in a loop of `rigs_in_loop` rigs at `base_hz`; raises
+    PolicyRejected with the reason."""
     try:
         bundle = unpack_bundle(data)
     except BundleError as exc:
@@ -102,9 +152,19 @@ def load_for_rig(
             actuated=table.actuated_spec,
         )
         policy = build_policy(bundle)
+        timed = build_policy(bundle)  # its own instance: timing leaves no trace in the one that runs
     except (BindingError, BundleError) as exc:
         raise PolicyRejected(str(exc)) from None
-    return LoadedPolicy(bundle, policy, binding, limits, spec.name)
+    budget = step_budget_ns(base_hz, rigs_in_loop)
+    n_obs, n_act = len(binding.observation_index), len(binding.action_index)
+    worst = time_step(timed, n_obs, n_act, budget)
+    if worst > budget:
+        raise PolicyRejected(
+            f"policy step takes {worst / 1e6:.3g} ms of CPU (the worst of up to {PROBE_STEPS} steps on "
+            f"representative observations); its share of the {1e3 / base_hz:g} ms tick with "
+            f"{rigs_in_loop} rig{'s' if rigs_in_loop > 1 else ''} in the loop is {budget / 1e6:.3g} ms"
+        )
+    return LoadedPolicy(bundle, policy, binding, limits, spec.name, budget, worst)
 
 
 def load_policy(data: bytes, config: DaemonConfig, trust: TrustPolicy | None = None) -> LoadedPolicy:
@@ -119,4 +179,4 @@ def load_policy(data: bytes, config: DaemonConfig, trust: TrustPolicy | None = N
         raise PolicyRejected(
             f"policy is for rig {kind!r}; this daemon drives {[(r.name, r.kind) for r in config.rigs]}"
         )
-    return load_for_rig(data, spec, config.loop.base_hz, trust)
+    return load_for_rig(data, spec, config.loop.base_hz, trust, rigs_in_loop=len(config.rigs))

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from spinal.firmware_host.policy_loader import LoadedPolicy
+from spinal.firmware_host.policy_runner import LATE, PolicyCall, StepTiming, step_budget_ns
 from spinal.firmware_host.rig import Limiter, RigRuntime, RigSpec, SignalTable
 from spinal.firmware_host.sequencer import Sequencer
 from spinal.firmware_host.shadow import ShadowRun
@@ -21,19 +22,29 @@ from spinal.rt.telemetry import TelemetryRing
 
 log = logging.getLogger(__name__)
 
+# A policy step late this many times in a row latches SAFE (the first late step holds the last request).
+MAX_LATE_STEPS = 2
+
 
 @dataclass
 class PolicySlot:
-    """The running policy with its preallocated buffers and the rig tick its episode began."""
+    """The running policy with its preallocated buffers (its call's), the rig tick its episode began,
+    and how its steps are timed (built off the loop: a threaded executor's thread starts here)."""
 
     loaded: LoadedPolicy
     since_tick: int
+    timing: StepTiming | None = None
+    call: PolicyCall = field(init=False)
     obs: np.ndarray = field(init=False)
     act: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
-        self.obs = np.zeros(len(self.loaded.binding.observation_index))
-        self.act = np.zeros(len(self.loaded.binding.action_index))
+        b = self.loaded.binding
+        timing = self.timing or StepTiming(self.loaded.budget_ns)
+        self.call = PolicyCall(
+            self.loaded.policy, len(b.observation_index), len(b.action_index), timing, self.loaded.rig
+        )
+        self.obs, self.act = self.call.obs, self.call.act
 
 
 def _run_of(index: np.ndarray) -> slice | None:
@@ -94,6 +105,8 @@ class RigRun:
         telemetry_capacity: int,
         lockstep: bool,
         header: dict[str, Any],
+        rigs_in_loop: int = 1,
+        loop_priority: int | None = None,
     ) -> None:
         self.spec = spec
         self.rt = runtime
@@ -111,7 +124,10 @@ class RigRun:
             hold_ticks=max(1, round(hold_safe_s * rig_hz)),
             on_running=self._on_running,
         )
-        self.active = PolicySlot(loaded, since_tick=0)
+        self.timing = StepTiming(step_budget_ns(base_hz, rigs_in_loop), lockstep, loop_priority)
+        self.late_in_a_row = 0
+        self.late_steps = 0
+        self.active = PolicySlot(loaded, since_tick=0, timing=self.timing)
         self._bind_views()
         self.limits = loaded.limits
         runtime.limiter.set_envelope(loaded.limits, running=False)
@@ -169,6 +185,15 @@ class RigRun:
         if self.supervisor.state_int != RUNNING:
             return
         slot = self.active
+        call = slot.call
+        if call.busy and call.poll():
+            self.supervisor.fault(
+                f"policy step still running at the next rig tick: over its {call.budget_ns / 1e6:.3g} ms "
+                "budget",
+                self.rig_tick,
+                self.now_ns,
+            )
+            return
         b = slot.loaded.binding
         rel = self.rig_tick - slot.since_tick
         if rel % b.divisor:
@@ -179,10 +204,22 @@ class RigRun:
         else:  # mode="clip" skips the bounds check (indices were checked at bind time)
             np.take(signals.observed, b.observation_index, out=slot.obs, mode="clip")
         try:
-            slot.loaded.policy.step(slot.obs, rel // b.divisor, slot.act)
+            late = call.run(rel // b.divisor) == LATE
         except Exception as exc:  # a policy bug must end in the safe state, never in a dead loop
             self.supervisor.fault(f"policy raised {type(exc).__name__}: {exc}", self.rig_tick, self.now_ns)
             return
+        if late:  # its actions are not used: the last request holds, as between a slow policy's steps
+            self.late_steps += 1
+            self.late_in_a_row += 1
+            if self.late_in_a_row >= MAX_LATE_STEPS:
+                self.supervisor.fault(
+                    f"policy step over its {call.budget_ns / 1e6:.3g} ms budget {self.late_in_a_row} times "
+                    f"in a row (the last took {call.last_ns / 1e6:.3g} ms)",
+                    self.rig_tick,
+                    self.now_ns,
+                )
+            return
+        self.late_in_a_row = 0
         if self._act_view is not None:
             self._act_view[:] = slot.act
         else:
@@ -193,10 +230,11 @@ class RigRun:
                 shadow.step(
                     signals.observed, (self.rig_tick - shadow.since_tick) // shadow.divisor, signals.requested
                 )
-            except Exception as exc:  # a broken candidate is dropped, the active policy carries on
+            except Exception as exc:  # a broken or late candidate is dropped, the active policy carries on
                 log.error(
                     "%s: shadow policy raised %s: %s; shadow stopped", self.name, type(exc).__name__, exc
                 )
+                shadow.close()
                 self.shadow = None
 
     def supervise(self) -> None:
@@ -248,9 +286,12 @@ class RigRun:
         self.restart_policy(tick)
 
     def restart_policy(self, tick: int) -> None:
-        """Start the active (and shadow) policy's episode at this rig tick."""
+        """Start the active (and shadow) policy's episode at this rig tick (a step still running past
+        its deadline keeps the policy: the next rig tick faults on it)."""
         self.active.since_tick = tick
-        self.active.loaded.policy.reset()
+        self.late_in_a_row = 0
+        if not self.active.call.poll():
+            self.active.loaded.policy.reset()
         self.signals.requested[:] = self.signals.command
         if self.shadow is not None:
             self.shadow.since_tick = tick
@@ -263,7 +304,12 @@ class RigRun:
         self._obs_view = self.signals.observed[obs] if obs is not None else None
         self._act_view = self.signals.requested[act] if act is not None else None
 
+    def new_slot(self, loaded: LoadedPolicy) -> PolicySlot:
+        """A slot for `loaded`, timed as this rig's policies are (off the loop: it may start a thread)."""
+        return PolicySlot(loaded, since_tick=0, timing=self.timing)
+
     def swap(self, slot: PolicySlot, record: dict[str, Any]) -> None:
+        self.active.call.close()
         self.active = slot
         self._bind_views()
         self.limits = slot.loaded.limits
@@ -275,7 +321,15 @@ class RigRun:
     def set_shadow(self, run: ShadowRun | None) -> None:
         if run is not None:
             run.since_tick = self.active.since_tick
+        if self.shadow is not None:
+            self.shadow.close()
         self.shadow = run
+
+    def close(self) -> None:
+        """End the policies' threads (the run is over)."""
+        self.active.call.close()
+        if self.shadow is not None:
+            self.shadow.close()
 
     # -- reports --------------------------------------------------------------------------------
 
@@ -299,6 +353,10 @@ class RigRun:
             "safety_transitions": self.supervisor.summary(t0_ns),
             "arming_timeouts": self.sequencer.arming_timeouts,
             "policy": self.active.loaded.describe(),
+            "policy_steps": {
+                "budget_ms": round(self.timing.budget_ns / 1e6, 3),
+                "late": self.late_steps,
+            },
             "limits": self.rt.describe_limits(self.limits),
             "activations": self.activations,
             "shadow": self.shadow.report() if self.shadow is not None else None,

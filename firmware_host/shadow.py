@@ -9,21 +9,36 @@ from typing import Any
 import numpy as np
 
 from spinal.firmware_host.policy_loader import LoadedPolicy
+from spinal.firmware_host.policy_runner import LATE, PolicyCall, StepTiming
+
+
+class ShadowLate(RuntimeError):
+    """A shadow step over its budget: the shadow is dropped (it never actuates, so nothing latches)."""
 
 
 class ShadowRun:
     """Runs a candidate at its own rate and accumulates |candidate − active| per action, both clamped
-    to the candidate's envelope (the limiter's slew is left out: it depends on history)."""
+    to the candidate's envelope (the limiter's slew is left out: it depends on history). Its steps are
+    timed as the active policy's are (built off the loop: a threaded executor's thread starts here)."""
 
-    def __init__(self, loaded: LoadedPolicy, actions: list[tuple[str, str]]) -> None:
+    def __init__(
+        self, loaded: LoadedPolicy, actions: list[tuple[str, str]], timing: StepTiming | None = None
+    ) -> None:
         n = len(actions)
         self.loaded = loaded
         self.lo, self.hi = loaded.limits.lo, loaded.limits.hi  # the candidate's envelope
         self.divisor = loaded.binding.divisor
         self.actions = actions
         self.since_tick = 0
-        self.obs = np.zeros(len(loaded.binding.observation_index))
-        self.act = np.zeros(len(loaded.binding.action_index))
+        b = loaded.binding
+        self.call = PolicyCall(
+            loaded.policy,
+            len(b.observation_index),
+            len(b.action_index),
+            timing or StepTiming(loaded.budget_ns),
+            f"{loaded.rig}-shadow",
+        )
+        self.obs, self.act = self.call.obs, self.call.act
         self.requested = np.zeros(n)
         self._diff = np.zeros(n)
         self.sum_abs = np.zeros(n)
@@ -33,7 +48,8 @@ class ShadowRun:
     def step(self, signals: np.ndarray, policy_tick: int, active_requested: np.ndarray) -> None:
         b = self.loaded.binding
         np.take(signals, b.observation_index, out=self.obs, mode="clip")
-        self.loaded.policy.step(self.obs, policy_tick, self.act)
+        if self.call.run(policy_tick) == LATE:
+            raise ShadowLate(f"step over its {self.call.budget_ns / 1e6:.3g} ms budget")
         self.requested[b.action_index] = self.act
         # Compare what each would command within the envelope: beyond it both mean the same.
         np.clip(self.requested, self.lo, self.hi, out=self.requested)
@@ -43,6 +59,9 @@ class ShadowRun:
         np.add(self.sum_abs, self._diff, out=self.sum_abs)
         np.maximum(self.max_abs, self._diff, out=self.max_abs)
         self.ticks += 1
+
+    def close(self) -> None:
+        self.call.close()
 
     def report(self) -> dict[str, Any]:
         n = max(self.ticks, 1)

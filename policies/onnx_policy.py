@@ -8,6 +8,11 @@ observation in order) and how the output becomes actions:
   payload's current and pulse width, every other channel zero.
 - `continuous`: one output per contract action, written as clip(y · scale + offset, low, high).
 
+The model is checked at the protobuf level before onnxruntime sees it (`onnx_check`: operators, sizes,
+shapes and work bounded). onnxruntime releases the GIL for the whole run, so the daemon steps this
+executor on a thread of its own with a deadline (`releases_gil`), and a step given up at its deadline
+is abandoned between nodes (`abort_step`).
+
 Payload layout (msgpack map): `{"onnx": bytes, "input": str, "output": str | None (first output),
 "obs_mean": [float], "obs_std": [float], "mode": "discrete" | "continuous",
 "discrete": {"scores": "probabilities" | "logits" | "index", "choices": [str],
@@ -27,6 +32,7 @@ import onnxruntime as ort
 
 from spinal.policies.contract import Contract
 from spinal.policies.fes_signals import CHANNELS, channel_signals, index_of
+from spinal.policies.onnx_check import OnnxModelRefused, check_model
 
 KIND = "onnx"
 SCORE_KINDS = ("probabilities", "logits", "index")
@@ -169,12 +175,18 @@ def _concrete(shape: list[Any]) -> tuple[int, ...]:
 class OnnxPolicy:
     """Normalise into the bound input buffer, run, read the bound output buffer, map it to actions."""
 
+    releases_gil = True  # onnxruntime computes without the GIL: the loop can wait on a step with a deadline
+
     def __init__(self, contract: Contract, payload: OnnxPayload) -> None:
         n_obs, n_act = len(contract.observations), len(contract.actions)
         if len(payload.obs_mean) != n_obs:
             raise OnnxPolicyError(
                 f"normalisation has {len(payload.obs_mean)} entries for {n_obs} observations"
             )
+        try:
+            report = check_model(payload.onnx)
+        except OnnxModelRefused as exc:
+            raise OnnxPolicyError(f"model refused: {exc}") from None
         try:
             self.session = ort.InferenceSession(
                 payload.onnx, session_options(), providers=["CPUExecutionProvider"]
@@ -199,6 +211,11 @@ class OnnxPolicy:
         out_type = _ONNX_TYPES.get(meta_out.type)
         if out_type is None:
             raise OnnxPolicyError(f"output {meta_out.name} has type {meta_out.type}")
+        computed = report.outputs.get(meta_out.name, (0, ()))[1]
+        if computed != out_shape:
+            raise OnnxPolicyError(
+                f"output {meta_out.name} is declared {list(out_shape)}, the graph computes {list(computed)}"
+            )
 
         self.contract = contract
         self.payload = payload
@@ -212,6 +229,7 @@ class OnnxPolicy:
         self._binding = self.session.io_binding()
         self._binding.bind_input(meta_in.name, "cpu", 0, np.float32, in_shape, self._x.ctypes.data)
         self._binding.bind_output(meta_out.name, "cpu", 0, out_type, out_shape, self._y.ctypes.data)
+        self._run_options = ort.RunOptions()
 
         if payload.mode == "discrete":
             self._setup_discrete(contract, payload, out_type)
@@ -261,7 +279,20 @@ class OnnxPolicy:
         return True
 
     def _run(self) -> None:
-        self.session.run_with_iobinding(self._binding)
+        self.session.run_with_iobinding(self._binding, self._run_options)
+
+    def abort_step(self) -> None:
+        """Make the step running now (on another thread) end at its next node, with an error."""
+        self._run_options.terminate = True
+
+    def clear_abort(self) -> None:
+        """Let the next step run (call only while no step runs)."""
+        self._run_options.terminate = False
+
+    def typical_observations(self) -> np.ndarray:
+        """Observations like those the network was trained on, from its normalisation: the mean, ±3σ."""
+        mean, std = self._mean, 1.0 / self._inv_std
+        return np.array([mean, mean + 3.0 * std, mean - 3.0 * std])
 
     def reset(self) -> None:
         """Stateless: the network sees only the current observation."""

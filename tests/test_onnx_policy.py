@@ -176,5 +176,5 @@ def test_payloads_that_do_not_fit_are_refused() -> None:
         OnnxPolicy(CONTRACT, OnnxPayload(good, (0.0, 0.0), (1.0, 1.0), discrete=stim))
     manifest = Manifest("bad", "1", RIG, RATE_HZ, "onnx", OBSERVATIONS, ACTIONS)
     corrupt = encode_payload(OnnxPayload(b"not an onnx model", tuple(MEAN), tuple(STD), discrete=stim))
-    with pytest.raises(BundleError, match="onnx payload rejected: onnxruntime cannot load"):
+    with pytest.raises(BundleError, match="onnx payload rejected: model refused: not an ONNX model"):
         build_policy(unpack_bundle(pack_bundle(manifest, corrupt)))

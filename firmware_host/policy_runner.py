@@ -1,0 +1,158 @@
+"""A policy's step with a deadline, so that no policy can hold the loop.
+
+Each rig's policies get a share of the base tick (`step_budget_ns`: the policies of one tick, active
+and shadow on every rig, together at most `POLICY_TICK_SHARE` of it). An executor that releases the
+GIL while it computes (onnxruntime does, for the whole run) steps on a thread of its own: the loop
+hands it the observation and waits for it at most the budget, then goes on with the tick either way,
+and tells the executor to abandon the step (onnxruntime's `RunOptions.terminate`, honoured between
+nodes). A pure-Python executor holds the GIL the loop needs, so a thread beside the loop could not run
+beside it: it steps inline, its CPU time measured. Either way a step that took more than the budget —
+wall time on the real-time clock, the thread's CPU time on the simulated one, where the simulated time
+does not move during a call and a seed's telemetry must not depend on how busy the machine is — is
+*late*: its actions are not used, and the rig decides what that means (`rig_run`).
+"""
+
+from __future__ import annotations
+
+import _thread
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from spinal.policies.base import Policy
+from spinal.rt.process import below_the_loop
+
+# Every policy of one base tick (each rig's active and shadow) together within this share of it.
+POLICY_TICK_SHARE = 0.8
+# On the simulated clock a threaded step is waited for this long (wall time) before it is given up
+# as stuck: a healthy step never takes it, however loaded the machine, so lockstep stays reproducible.
+LOCKSTEP_STUCK_S = 1.0
+THREAD_STACK_BYTES = 1024 * 1024  # mlockall locks every thread's stack: small, but room for the executor
+
+OK, LATE = 0, 1
+
+
+def step_budget_ns(base_hz: float, rigs: int) -> int:
+    """One policy's share of the base tick when `rigs` rigs share the loop (each an active and a shadow)."""
+    return round(POLICY_TICK_SHARE / (2 * max(rigs, 1)) * 1e9 / base_hz)
+
+
+@dataclass(frozen=True)
+class StepTiming:
+    """How a rig's policies are timed: the budget, the clock's kind, and the loop's SCHED_FIFO priority
+    (a policy thread runs one step below it, so the loop preempts an overrunning step)."""
+
+    budget_ns: int
+    lockstep: bool = False
+    loop_priority: int | None = None
+
+
+class PolicyCall:
+    """One executor's steps on preallocated buffers: `obs` in, `act` out, each step OK or LATE."""
+
+    def __init__(self, policy: Policy, n_obs: int, n_act: int, timing: StepTiming, name: str) -> None:
+        self.policy = policy
+        self.obs = np.zeros(n_obs)
+        self.act = np.zeros(n_act)
+        self.timing = timing
+        self.budget_ns = timing.budget_ns
+        self.threaded = bool(getattr(policy, "releases_gil", False))
+        self.busy = False  # a threaded step given up at its deadline has not returned yet
+        self.last_ns = 0  # the last step's time (CPU, or wall when it was given up)
+        self.steps = 0
+        self.late = 0
+        self._wait_s = (
+            max(timing.budget_ns / 1e9, LOCKSTEP_STUCK_S) if timing.lockstep else timing.budget_ns / 1e9
+        )
+        self._closed = False
+        if not self.threaded:
+            return
+        self._tick = 0
+        self._error: BaseException | None = None
+        self._cpu_ns = 0
+        self._go = _thread.allocate_lock()
+        self._done = _thread.allocate_lock()
+        self._go.acquire()
+        self._done.acquire()
+        previous = threading.stack_size(THREAD_STACK_BYTES)
+        try:
+            self._thread = threading.Thread(target=self._work, name=f"policy-{name}", daemon=True)
+            self._thread.start()
+        finally:
+            threading.stack_size(previous)
+
+    # -- the loop's side --------------------------------------------------------------------------
+
+    def run(self, tick: int) -> int:
+        """Step on `obs` into `act`: OK, or LATE (`act` must not be used). A step that raised re-raises
+        here, on the loop thread."""
+        if self.busy:  # the caller polls first; a step still running is never handed another
+            return LATE
+        self.steps += 1
+        if not self.threaded:
+            t0 = time.thread_time_ns()
+            self.policy.step(self.obs, tick, self.act)
+            self.last_ns = time.thread_time_ns() - t0
+            return self._judge()
+        t0 = time.perf_counter_ns()
+        self._tick = tick
+        self._go.release()
+        if not self._done.acquire(True, self._wait_s):
+            self.busy = True
+            self.last_ns = time.perf_counter_ns() - t0
+            self.late += 1
+            abort = getattr(self.policy, "abort_step", None)
+            if abort is not None:
+                abort()
+            return LATE
+        self.last_ns = self._cpu_ns
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+        return self._judge()
+
+    def poll(self) -> bool:
+        """Whether a step given up at its deadline is still running (it is dropped once it returns)."""
+        if self.busy and self._done.acquire(False):
+            self.busy = False
+            self._error = None
+            clear = getattr(self.policy, "clear_abort", None)
+            if clear is not None:
+                clear()
+        return self.busy
+
+    def close(self) -> None:
+        """End the thread (never waits: a step still running ends it when it returns)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.threaded:
+            if self.busy:
+                abort = getattr(self.policy, "abort_step", None)
+                if abort is not None:
+                    abort()
+            self._go.release()
+
+    def _judge(self) -> int:
+        if self.last_ns > self.budget_ns:
+            self.late += 1
+            return LATE
+        return OK
+
+    # -- the policy's thread ----------------------------------------------------------------------
+
+    def _work(self) -> None:
+        below_the_loop(None if self.timing.lockstep else self.timing.loop_priority)
+        while True:
+            self._go.acquire()
+            if self._closed:
+                return
+            t0 = time.thread_time_ns()
+            try:
+                self.policy.step(self.obs, self._tick, self.act)
+            except BaseException as exc:  # handed to the loop thread, which latches SAFE on it
+                self._error = exc
+            self._cpu_ns = time.thread_time_ns() - t0
+            self._done.release()
