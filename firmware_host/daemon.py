@@ -193,6 +193,7 @@ class Daemon:
                         header=self._telemetry_header(spec, runtime, loaded[spec.name]),
                         rigs_in_loop=len(config.rigs),
                         loop_priority=loop_priority,
+                        loop_cpus=config.process.cpu_affinity,
                     )
                 )
         except (TransportError, SerialError, OSError) as exc:

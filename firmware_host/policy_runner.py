@@ -15,6 +15,8 @@ does not move during a call and a seed's telemetry must not depend on how busy t
 from __future__ import annotations
 
 import _thread
+import contextlib
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -42,11 +44,14 @@ def step_budget_ns(base_hz: float, rigs: int) -> int:
 @dataclass(frozen=True)
 class StepTiming:
     """How a rig's policies are timed: the budget, the clock's kind, and the loop's SCHED_FIFO priority
-    (a policy thread runs one step below it, so the loop preempts an overrunning step)."""
+    and CPUs. A policy thread runs one priority below the loop, on the loop's CPUs where they are set, so
+    the loop preempts a step the moment it wakes and the step preempts no other thread of the process
+    elsewhere (one preempted while holding the GIL would keep the loop waiting for it)."""
 
     budget_ns: int
     lockstep: bool = False
     loop_priority: int | None = None
+    loop_cpus: tuple[int, ...] | None = None
 
 
 class PolicyCall:
@@ -133,7 +138,8 @@ class PolicyCall:
                 abort = getattr(self.policy, "abort_step", None)
                 if abort is not None:
                     abort()
-            self._go.release()
+            with contextlib.suppress(RuntimeError):  # unlocked: a step handed over is pending, and the
+                self._go.release()  # thread sees `_closed` before and after it
 
     def _judge(self) -> int:
         if self.last_ns > self.budget_ns:
@@ -144,7 +150,11 @@ class PolicyCall:
     # -- the policy's thread ----------------------------------------------------------------------
 
     def _work(self) -> None:
-        below_the_loop(None if self.timing.lockstep else self.timing.loop_priority)
+        if not self.timing.lockstep:
+            below_the_loop(self.timing.loop_priority)
+            if self.timing.loop_cpus:
+                with contextlib.suppress(OSError, ValueError):  # refused as the loop's own would be
+                    os.sched_setaffinity(0, self.timing.loop_cpus)
         while True:
             self._go.acquire()
             if self._closed:
@@ -156,3 +166,5 @@ class PolicyCall:
                 self._error = exc
             self._cpu_ns = time.thread_time_ns() - t0
             self._done.release()
+            if self._closed:
+                return

@@ -107,6 +107,7 @@ class RigRun:
         header: dict[str, Any],
         rigs_in_loop: int = 1,
         loop_priority: int | None = None,
+        loop_cpus: tuple[int, ...] | None = None,
     ) -> None:
         self.spec = spec
         self.rt = runtime
@@ -124,7 +125,7 @@ class RigRun:
             hold_ticks=max(1, round(hold_safe_s * rig_hz)),
             on_running=self._on_running,
         )
-        self.timing = StepTiming(step_budget_ns(base_hz, rigs_in_loop), lockstep, loop_priority)
+        self.timing = StepTiming(step_budget_ns(base_hz, rigs_in_loop), lockstep, loop_priority, loop_cpus)
         self.late_in_a_row = 0
         self.late_steps = 0
         self.active = PolicySlot(loaded, since_tick=0, timing=self.timing)

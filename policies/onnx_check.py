@@ -655,6 +655,8 @@ def check_model(data: bytes) -> ModelReport:
     model = _model_class()()
     try:
         model.ParseFromString(data)
+    except MemoryError:
+        raise
     except Exception as exc:  # protobuf's DecodeError, or a recursion limit on nested messages
         reason = str(exc).rpartition(": ")[2] or type(exc).__name__
         raise OnnxModelRefused(f"not an ONNX model: the protobuf does not parse ({reason})") from None

@@ -1,7 +1,8 @@
 """The control channel's requests, answered in the control process, never in the daemon's.
 
 Everything that can be slow or large happens here: the token check, chunk CRCs, whole-file hashing,
-the decoded-size bound, full verification (`load_policy`), the crash-safe store. Reads, stops and
+the decoded-size bound, full verification (`load_policy`, in a memory-limited worker process that is
+killed when it runs late: `verifier`), the crash-safe store. Reads, stops and
 arming are answered on the server's thread through the link; store work runs on one worker thread,
 one job at a time, so an e-stop never waits behind an upload. The daemon's process is sent only
 small messages ("activate <sha>" once the file is verified and stored).
@@ -33,7 +34,8 @@ from spinal.firmware_host.control.protocol import (
     TOKEN_OPS,
 )
 from spinal.firmware_host.control.server import DEFAULT_LIMITS, ControlServer, Request, ServerLimits
-from spinal.firmware_host.policy_loader import PolicyRejected, load_policy
+from spinal.firmware_host.control.verifier import Verifier
+from spinal.firmware_host.policy_loader import PolicyRejected
 from spinal.firmware_host.policy_store import PolicyStore, StoreError, check_sha
 from spinal.firmware_host.rig import RigSpec
 from spinal.policies.bundle import BundleError, Manifest, unpack_bundle
@@ -168,6 +170,7 @@ class ControlService:
         config: DaemonConfig,
         token: str,
         limits: ServerLimits = DEFAULT_LIMITS,
+        verifier: Verifier | None = None,
     ) -> None:
         self.calls = calls
         self.store = store
@@ -185,14 +188,17 @@ class ControlService:
             listeners, self.on_request, self.authenticates, limits, urgent=lambda m: m.get("op") in STOP_OPS
         )
         self._worker = threading.Thread(target=self._work, name="control-store", daemon=True)
+        self.verifier = verifier or Verifier(config)
         store.prune_uploads(keep=UPLOADS_KEPT, max_age_s=UPLOAD_MAX_AGE_S, max_bytes=MAX_POLICY_BYTES)
 
     def start(self) -> None:
+        self.verifier.start()
         self._worker.start()
 
     def stop(self) -> None:
         self._jobs.put(None)
         self._worker.join(timeout=DAEMON_CALL_TIMEOUT_S)
+        self.verifier.close()
 
     def authenticates(self, message: dict[str, Any]) -> bool:
         token = message.get("token")
@@ -451,19 +457,19 @@ class ControlService:
                     f"{digest[:12]}…; start again"
                 )
             check_policy_bytes(data)
-            loaded = load_policy(data, self.config)
+            verified = self.verifier.verify(data)
+            m = unpack_bundle(data).manifest  # within the decode limits just checked
         finally:
             self.store.upload_discard(upload_id)
             self._uploads.pop(upload_id, None)
-        self.store.put(loaded.sha256, data)
-        m = loaded.bundle.manifest
-        self._manifests[loaded.sha256] = self._entry(loaded.sha256, m)
-        result: dict[str, Any] = {**loaded.describe(), "activated": False, "shadowed": False}
+        self.store.put(digest, data)
+        self._manifests[digest] = self._entry(digest, m)
+        result: dict[str, Any] = {**verified.describe, "activated": False, "shadowed": False}
         if activate:
-            result["tick"] = self._activate(loaded.sha256)["tick"]
+            result["tick"] = self._activate(digest)["tick"]
             result["activated"] = True
         elif shadow:
-            result["tick"] = self._shadow(loaded.sha256)["tick"]
+            result["tick"] = self._shadow(digest)["tick"]
             result["shadowed"] = True
         return result
 
