@@ -31,6 +31,13 @@ class BundleError(ValueError):
     """A policy file that must not be loaded, with the specific reason."""
 
 
+def error_reason(exc: Exception) -> str:
+    """An error as a reason a person reads, never empty (msgpack's StackError, for one, has no text)."""
+    if isinstance(exc, msgpack.StackError):
+        return "nested deeper than msgpack decodes (more containers inside containers than its stack)"
+    return str(exc) or type(exc).__name__
+
+
 @dataclass(frozen=True)
 class Manifest:
     """Everything about a policy except its payload."""
@@ -150,8 +157,10 @@ def unpack_bundle(data: bytes) -> Bundle:
         raise BundleError(f"policy file is {len(data)} bytes, over the {MAX_BUNDLE_BYTES} limit")
     try:
         doc = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except MemoryError:  # the process's state, not the file's fault
+        raise
     except Exception as exc:  # msgpack raises several unrelated types for bad input
-        raise BundleError(f"not a msgpack policy file: {type(exc).__name__}: {exc}") from None
+        raise BundleError(f"not a msgpack policy file: {type(exc).__name__}: {error_reason(exc)}") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise BundleError(f"not a {FORMAT} file")
     if doc.get("version") != VERSION:

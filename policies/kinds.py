@@ -8,7 +8,7 @@ from typing import Any
 
 from spinal.policies import dmp, onnx_policy, pid, pulse_train, schedule, setpoints, synergy, tile_q
 from spinal.policies.base import Policy
-from spinal.policies.bundle import Bundle, BundleError
+from spinal.policies.bundle import Bundle, BundleError, error_reason
 from spinal.policies.contract import Contract
 
 
@@ -41,7 +41,7 @@ def build_policy(bundle: Bundle) -> Policy:
     try:
         payload = kind.decode(bundle.payload)
         return kind.executor(bundle.manifest.contract, payload)
-    except BundleError:
+    except (BundleError, MemoryError):  # out of memory is the process's state, not the payload's reason
         raise
     except Exception as exc:  # a payload codec's own error types vary by kind
-        raise BundleError(f"{kind.name} payload rejected: {exc}") from None
+        raise BundleError(f"{kind.name} payload rejected: {error_reason(exc)}") from None

@@ -87,6 +87,35 @@ def one_product(n: int = 2048, choice: int = 1) -> bytes:
     return model(nodes, inits)
 
 
+def weights(n: int) -> bytes:
+    """Probabilities that pick biceps, after one scaling of n × n weights by Σobs: n² floats held, little
+    work done."""
+    w = np.full((n, n), 1.0 / n, dtype=np.float32)
+    nodes = [
+        helper.make_node("ReduceSum", ["obs"], ["s"], keepdims=1),
+        helper.make_node("Mul", ["W", "s"], ["y"]),
+        helper.make_node("ReduceMean", ["y"], ["z"], keepdims=1),
+        helper.make_node("Add", ["z", "P"], ["probabilities"]),
+    ]
+    p = np.array([[0.1, 0.8, 0.1]], dtype=np.float32)
+    return model(nodes, [numpy_helper.from_array(w, "W"), numpy_helper.from_array(p, "P")])
+
+
+def many_nodes(k: int = 4000) -> bytes:
+    """Probabilities that pick biceps after k additions on (1, 3): cheap to run, slow to load (onnxruntime
+    builds and optimises a graph of k nodes, twice at verification: about a second here)."""
+    nodes = [helper.make_node("Identity", ["obs"], ["x0"])]
+    nodes += [helper.make_node("Add", [f"x{i}", "one"], [f"x{i + 1}"]) for i in range(k)]
+    nodes += [
+        helper.make_node("ReduceMean", [f"x{k}"], ["z"], keepdims=1),
+        helper.make_node("Add", ["z", "P"], ["probabilities"]),
+    ]
+    p = np.array([[0.1, 0.8, 0.1]], dtype=np.float32)
+    return model(
+        nodes, [numpy_helper.from_array(np.ones((1, 3), np.float32), "one"), numpy_helper.from_array(p, "P")]
+    )
+
+
 def payload(onnx_bytes: bytes) -> OnnxPayload:
     return OnnxPayload(
         onnx=onnx_bytes,

@@ -39,6 +39,7 @@ VERIFY_TIMEOUT_S = 20.0  # below the control server's 30 s request deadline: thi
 VERIFY_MEMORY_BYTES = 768 * 1024 * 1024
 MAX_REPLY_BYTES = 64 * 1024
 _HEADER = struct.Struct("<I")
+OUT_OF_MEMORY = "verification ran out of memory: the policy needs more than its worker may use"
 PR_SET_PDEATHSIG = 1
 
 
@@ -54,19 +55,22 @@ def _write(stream: IO[bytes], data: bytes) -> None:
     stream.flush()
 
 
-def _read_exact(fd: int, n: int, deadline: float | None) -> bytes:
-    """n bytes from `fd`, or TimeoutError past `deadline` (monotonic), or EOFError if it closed."""
-    out = bytearray()
-    while len(out) < n:
+def _read_exact(fd: int, n: int, deadline: float | None) -> bytearray:
+    """n bytes from `fd` into one buffer, or TimeoutError past `deadline` (monotonic), or EOFError if it
+    closed first."""
+    buf = bytearray(n)
+    view = memoryview(buf)
+    got = 0
+    while got < n:
         if deadline is not None:
             left = deadline - time.monotonic()
             if left <= 0 or not select.select([fd], [], [], left)[0]:
                 raise TimeoutError
-        chunk = os.read(fd, n - len(out))
-        if not chunk:
+        k = os.readv(fd, [view[got:]])
+        if not k:
             raise EOFError
-        out += chunk
-    return bytes(out)
+        got += k
+    return buf
 
 
 class Verifier:
@@ -109,15 +113,9 @@ class Verifier:
         assert worker is not None and worker.stdin is not None and worker.stdout is not None
         fd = worker.stdout.fileno()
         deadline = time.monotonic() + self.timeout_s
+        if not self._ready:
+            self._await_ready(fd, deadline)
         try:
-            if not self._ready:
-                try:
-                    _read_exact(fd, _HEADER.size, deadline)
-                except TimeoutError:  # still importing on a loaded machine: keep it, it will be ready
-                    raise PolicyRejected(
-                        f"the verification worker is still starting after {self.timeout_s:g} s: try again"
-                    ) from None
-                self._ready = True
             _write(worker.stdin, data)
             (n,) = _HEADER.unpack(_read_exact(fd, _HEADER.size, deadline))
             if n > MAX_REPLY_BYTES:
@@ -147,6 +145,19 @@ class Verifier:
                 self._kill()  # a worker that ran out of memory is not reused
             raise PolicyRejected(str(error or "verification failed"))
         return Verified(dict(reply.get("describe") or {}))
+
+    def _await_ready(self, fd: int, deadline: float) -> None:
+        """The worker's ready frame (its imports done), or PolicyRejected: still starting, or dead."""
+        try:
+            _read_exact(fd, _HEADER.size, deadline)
+        except TimeoutError:  # still importing on a loaded machine: keep it, it will be ready
+            raise PolicyRejected(
+                f"the verification worker is still starting after {self.timeout_s:g} s: try again"
+            ) from None
+        except (EOFError, OSError):
+            code = self._kill(grace_s=1.0)
+            raise PolicyRejected(f"the verification worker failed to start (exit code {code})") from None
+        self._ready = True
 
     def _kill(self, grace_s: float = 0.0) -> int | None:
         """Stop the worker and start the next one; the exit code it ended with by itself within
@@ -210,11 +221,7 @@ def _answer(data: bytes, config: DaemonConfig) -> dict[str, Any]:
     except PolicyRejected as exc:
         return {"ok": False, "error": str(exc)}
     except MemoryError:
-        return {
-            "ok": False,
-            "restart": True,
-            "error": "verification ran out of memory: the model needs more than the worker may use",
-        }
+        return {"ok": False, "restart": True, "error": OUT_OF_MEMORY}
     except Exception as exc:  # onnxruntime's own errors on allocation failure, and any other defect
         return {"ok": False, "restart": True, "error": f"verification failed: {type(exc).__name__}: {exc}"}
     return {"ok": True, "describe": loaded.describe()}
@@ -242,6 +249,9 @@ def worker_main(argv: list[str]) -> int:
             data = _read_exact(fd_in, n, None)
         except EOFError:
             return 0
+        except MemoryError:  # the file alone is more than the worker may hold: say so, and end
+            _write(out, msgpack.packb({"ok": False, "restart": True, "error": OUT_OF_MEMORY}))
+            return 1
         reply = msgpack.packb(_answer(data, config), use_bin_type=True)
         if len(reply) > MAX_REPLY_BYTES:
             reply = msgpack.packb({"ok": False, "error": "verification's answer too long"}, use_bin_type=True)
