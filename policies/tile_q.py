@@ -77,6 +77,11 @@ class TileQPayload:
     max_decisions: int
 
     def __post_init__(self) -> None:
+        # Every float the executor computes with: a NaN weight or value would decide without deciding.
+        floats = {name: np.asarray(getattr(self, name)) for name in _FLOATS}
+        bad = [name for name, x in floats.items() if not np.isfinite(x).all()]
+        if bad:
+            raise TileQError(f"tile_q payload holds NaN or Inf in {bad}")
         a, k = self.action_values.shape
         cap = self.table_keys.shape[0]
         u = self.start.shape[0]
@@ -107,9 +112,6 @@ class TileQPayload:
         bad = [msg for ok, msg in checks if not ok]
         if bad:
             raise TileQError("; ".join(bad))
-        floats = (self.weights, self.stiffness_map, self.start, self.target, self.origin_mm, self.lo, self.hi)
-        if not all(np.isfinite(x).all() for x in floats):
-            raise TileQError("tile_q payload holds NaN or Inf")
 
     @property
     def spec(self) -> TileSpec:
@@ -120,6 +122,21 @@ class TileQPayload:
         return IndexTable(int(self.table_keys.size).bit_length() - 1, self.table_keys)
 
 
+_FLOATS = (
+    "lo",
+    "hi",
+    "weights",
+    "initial_weight",
+    "action_values",
+    "stiffness_map",
+    "levels_bar",
+    "origin_mm",
+    "start",
+    "lower",
+    "upper",
+    "target",
+    "tolerance",
+)
 _ARRAYS = {
     "lo": np.float64,
     "hi": np.float64,

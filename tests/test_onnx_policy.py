@@ -4,12 +4,14 @@ normalised observation, writes the chosen channel only, and refuses payloads tha
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from bundles import default_bytes
 from torch import nn
 
 from spinal.policies.bundle import BundleError, Manifest, pack_bundle, unpack_bundle
@@ -178,3 +180,119 @@ def test_payloads_that_do_not_fit_are_refused() -> None:
     corrupt = encode_payload(OnnxPayload(b"not an onnx model", tuple(MEAN), tuple(STD), discrete=stim))
     with pytest.raises(BundleError, match="onnx payload rejected: model refused: not an ONNX model"):
         build_policy(unpack_bundle(pack_bundle(manifest, corrupt)))
+
+
+def test_a_nan_observation_never_reaches_the_network() -> None:
+    """Choice 0 fires biceps here, so a NaN that reached the network (whose every score is then NaN,
+    and arg-max of NaNs is 0) would stimulate; the bound input keeps the last finite observation."""
+    payload = OnnxPayload(
+        onnx=to_onnx(softmax_policy(_actor()), 3),
+        obs_mean=tuple(MEAN),
+        obs_std=tuple(STD),
+        discrete=DiscreteStim("probabilities", ("biceps", "none", "triceps"), CURRENT, WIDTH),
+    )
+    policy = OnnxPolicy(CONTRACT, payload)
+    firing = next(o for o in _observations(200) if policy.choose(o) != 1)  # a choice that stimulates
+    out = np.zeros(len(ACTIONS))
+    policy.step(firing, 0, out)
+    assert out.any()
+    seen = policy._x.copy()
+    for bad in ([math.nan, 0.0, 0.0], [0.0, math.inf, 0.0], [0.0, 0.0, -math.inf]):
+        out[:] = 7.0
+        policy.step(np.array(bad), 1, out)
+        np.testing.assert_array_equal(out, 0.0)
+        np.testing.assert_array_equal(policy._x, seen)
+    cont = OnnxPolicy(
+        CONTRACT,
+        OnnxPayload(
+            onnx=to_onnx(nn.Linear(3, 4), 3, output_name="u"),
+            obs_mean=tuple(MEAN),
+            obs_std=tuple(STD),
+            mode="continuous",
+            continuous=ContinuousMap((1.0,) * 4, (5.0,) * 4, (1.0,) * 4, (9.0,) * 4),
+        ),
+    )
+    out[:] = 7.0
+    cont.step(np.array([math.nan, 0.0, 0.0]), 0, out)
+    np.testing.assert_array_equal(out, 0.0)  # nothing, not the clip's floor of 1
+
+
+def index_model(value: float, n: int = 1) -> bytes:
+    """An index output (int64, n values) that is always `value`, whatever the observation."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    nodes = [
+        helper.make_node("ReduceSum", ["obs"], ["s"], keepdims=1),
+        helper.make_node("Mul", ["s", "zero"], ["z"]),
+        helper.make_node("Add", ["z", "k"], ["f"]),
+        helper.make_node("Reshape", ["f", "shape"], ["r"]),
+        helper.make_node("Cast", ["r"], ["index"], to=TensorProto.INT64),
+    ]
+    inits = [
+        numpy_helper.from_array(np.zeros((1, 1), np.float32), "zero"),
+        numpy_helper.from_array(np.full((1, n), value, np.float32), "k"),
+        numpy_helper.from_array(np.array([n], np.int64), "shape"),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "index",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", 3])],
+        [helper.make_tensor_value_info("index", TensorProto.INT64, [n])],
+        inits,
+    )
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]).SerializeToString()
+
+
+@pytest.mark.parametrize(
+    ("value", "expected"), [(-1, [0, 0, 0, 0]), (3, [0, 0, 0, 0]), (2, [0, 0, 10.0, 350.0])]
+)
+def test_an_index_outside_the_choices_stimulates_nothing(value: int, expected: list[float]) -> None:
+    """−1 must not wrap to the last choice (triceps), nor 3 run past the end."""
+    stim = DiscreteStim("index", ("none", "biceps", "triceps"), CURRENT, WIDTH)
+    policy = OnnxPolicy(CONTRACT, OnnxPayload(index_model(value), tuple(MEAN), tuple(STD), discrete=stim))
+    out = np.full(len(ACTIONS), 7.0)
+    policy.step(MEAN, 0, out)
+    assert out.tolist() == expected
+    assert policy.choose(MEAN) == (value if 0 <= value < 3 else -1)
+
+
+def test_input_and_output_sizes_must_fit_the_contract() -> None:
+    stim = DiscreteStim("probabilities", ("none", "biceps", "triceps"), CURRENT, WIDTH)
+    four_in = to_onnx(nn.Linear(4, 3), 4)
+    with pytest.raises(OnnxPolicyError, match=r"input obs is tensor\(float\) \['batch', 4\]; need float × 3"):
+        OnnxPolicy(CONTRACT, OnnxPayload(four_in, tuple(MEAN), tuple(STD), discrete=stim))
+    four_scores = to_onnx(nn.Linear(3, 4), 3)
+    with pytest.raises(OnnxPolicyError, match="4 scores for 3 choices"):
+        OnnxPolicy(CONTRACT, OnnxPayload(four_scores, tuple(MEAN), tuple(STD), discrete=stim))
+    index = DiscreteStim("index", ("none", "biceps", "triceps"), CURRENT, WIDTH)
+    with pytest.raises(OnnxPolicyError, match="an index output must hold one value, has 2"):
+        OnnxPolicy(CONTRACT, OnnxPayload(index_model(1, n=2), tuple(MEAN), tuple(STD), discrete=index))
+    three_out = OnnxPayload(
+        to_onnx(nn.Linear(3, 3), 3, output_name="u"),
+        tuple(MEAN),
+        tuple(STD),
+        mode="continuous",
+        continuous=ContinuousMap((1.0,) * 3, (0.0,) * 3, (0.0,) * 3, (1.0,) * 3),
+    )
+    with pytest.raises(OnnxPolicyError, match="continuous output 3 and map 3 ≠ 4 actions"):
+        OnnxPolicy(CONTRACT, three_out)
+    four_map = replace(three_out, continuous=ContinuousMap((1.0,) * 4, (0.0,) * 4, (0.0,) * 4, (1.0,) * 4))
+    with pytest.raises(OnnxPolicyError, match="continuous output 3 and map 4 ≠ 4 actions"):
+        OnnxPolicy(CONTRACT, four_map)
+
+
+def test_a_deeply_nested_payload_is_refused_with_its_reason() -> None:
+    """msgpack's own error has no text: the refusal still says what is wrong."""
+    from conftest import FINGER_CONFIG
+
+    from spinal.firmware_host.config import load_config
+    from spinal.firmware_host.policy_loader import PolicyRejected, load_policy
+
+    b = unpack_bundle(default_bytes())
+    nested = b"\x91" * 5000 + b"\x00"
+    with pytest.raises(PolicyRejected) as err:
+        load_policy(pack_bundle(b.manifest, nested), load_config(FINGER_CONFIG))
+    assert str(err.value) == (
+        "schedule payload rejected: nested deeper than msgpack decodes (more containers inside containers "
+        "than its stack)"
+    )

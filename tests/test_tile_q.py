@@ -13,9 +13,9 @@ from test_sarsa import MEMORY, START, target_of
 
 from spinal.device_sim.episode import run_episode
 from spinal.firmware_host.config import load_config
-from spinal.firmware_host.policy_loader import load_for_rig
+from spinal.firmware_host.policy_loader import PolicyRejected, load_for_rig
 from spinal.policies import tile_q
-from spinal.policies.bundle import unpack_bundle
+from spinal.policies.bundle import pack_bundle, unpack_bundle
 from spinal.policies.contract import Contract
 from spinal.policies.kinds import KINDS, build_policy
 from spinal.tools.identify import soft_rig
@@ -139,6 +139,30 @@ def test_stiffness_estimate_is_the_maps(learned: sarsa.SarsaResult) -> None:
 def test_bad_payloads_are_refused(learned: sarsa.SarsaResult, change: dict, message: str) -> None:
     with pytest.raises(tile_q.TileQError, match=message):
         dataclasses.replace(sarsa.payload(learned), **change)
+
+
+@pytest.mark.parametrize("field", ["initial_weight", "action_values", "levels_bar", "lower", "tolerance"])
+def test_a_nan_anywhere_the_executor_computes_is_refused_at_load(
+    learned: sarsa.SarsaResult, field: str
+) -> None:
+    """The file as the daemon loads it: a NaN initial weight made every unseen tile's Q NaN, and the arm
+    moved on column 0 without ever faulting."""
+    p = sarsa.payload(learned)
+    doc = msgpack.unpackb(tile_q.encode_payload(p), raw=False)
+    if field == "initial_weight":
+        doc[field] = float("nan")
+    else:
+        doc[field] = tile_q.encode_array(
+            np.where(np.arange(getattr(p, field).size) == 0, np.nan, getattr(p, field).ravel()).reshape(
+                getattr(p, field).shape
+            )
+        )
+    b = unpack_bundle(sarsa.export_bundle(learned, name="nan"))
+    data = pack_bundle(b.manifest, msgpack.packb(doc, use_bin_type=True))
+    cfg = load_config(SOFT_CONFIG)
+    with pytest.raises(PolicyRejected) as err:
+        load_for_rig(data, cfg.rig(), cfg.loop.base_hz)
+    assert str(err.value) == f"tile_q payload rejected: tile_q payload holds NaN or Inf in ['{field}']"
 
 
 def test_a_payload_missing_a_field_or_mistyped_is_refused(learned: sarsa.SarsaResult) -> None:
