@@ -28,6 +28,7 @@ BENCHES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "timestep_check": ((), ("--quick",)),
     "upload": ((), ("--uploads", "2", "--size", "100000")),
     "control_attacks": ((), ("--duration", "2", "--attack", "big_frame")),
+    "policy_overrun": ((), ("--duration", "1", "--attack", "onnx_one_node")),
     "synergy_step": ((), ("--quick",)),
     "fes_lockstep": ((), ("--seconds", "5", "--episodes", "2", "--repeats", "1")),
     "fes_loop_timing": ((), ("--seconds", "3")),

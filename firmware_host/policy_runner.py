@@ -5,11 +5,15 @@ and shadow on every rig, together at most `POLICY_TICK_SHARE` of it). An executo
 GIL while it computes (onnxruntime does, for the whole run) steps on a thread of its own: the loop
 hands it the observation and waits for it at most the budget, then goes on with the tick either way,
 and tells the executor to abandon the step (onnxruntime's `RunOptions.terminate`, honoured between
-nodes). A pure-Python executor holds the GIL the loop needs, so a thread beside the loop could not run
-beside it: it steps inline, its CPU time measured. Either way a step that took more than the budget —
-wall time on the real-time clock, the thread's CPU time on the simulated one, where the simulated time
-does not move during a call and a seed's telemetry must not depend on how busy the machine is — is
-*late*: its actions are not used, and the rig decides what that means (`rig_run`).
+nodes). The thread runs SCHED_FIFO one below the loop while a step is due, and as an ordinary thread
+once the loop has given up on it: what is left of an overrunning step shares a core fairly, so it can
+neither delay the loop nor keep an ordinary thread that holds the GIL off its core.
+
+A pure-Python executor holds the GIL the loop needs, so a thread beside the loop could not run beside
+it: it steps inline, its CPU time measured. Either way a step that took more than the budget — wall
+time on the real-time clock, the thread's CPU time on the simulated one, where the simulated time does
+not move during a call and a seed's telemetry must not depend on how busy the machine is — is *late*:
+its actions are not used, and the rig decides what that means (`rig_run`).
 """
 
 from __future__ import annotations
@@ -75,6 +79,10 @@ class PolicyCall:
         if not self.threaded:
             return
         self._tick = 0
+        self._tid = 0
+        self._fifo: os.sched_param | None = None  # the thread's SCHED_FIFO priority, where granted
+        self._demoted = False
+        self._started = threading.Event()
         self._error: BaseException | None = None
         self._cpu_ns = 0
         self._go = _thread.allocate_lock()
@@ -87,6 +95,7 @@ class PolicyCall:
             self._thread.start()
         finally:
             threading.stack_size(previous)
+        self._started.wait()
 
     # -- the loop's side --------------------------------------------------------------------------
 
@@ -101,6 +110,8 @@ class PolicyCall:
             self.policy.step(self.obs, tick, self.act)
             self.last_ns = time.thread_time_ns() - t0
             return self._judge()
+        if self._demoted:
+            self._set_priority(self._fifo)
         t0 = time.perf_counter_ns()
         self._tick = tick
         self._go.release()
@@ -111,6 +122,8 @@ class PolicyCall:
             abort = getattr(self.policy, "abort_step", None)
             if abort is not None:
                 abort()
+            if self._fifo is not None:  # what is left of the step preempts no one
+                self._set_priority(None)
             return LATE
         self.last_ns = self._cpu_ns
         if self._error is not None:
@@ -128,9 +141,17 @@ class PolicyCall:
                 clear()
         return self.busy
 
-    def close(self) -> None:
-        """End the thread (never waits: a step still running ends it when it returns)."""
+    @property
+    def running(self) -> bool:
+        """Whether its thread is still alive (a closed call's ends once its last step returns)."""
+        return self.threaded and self._thread.is_alive()
+
+    def close(self, wait_s: float = 0.0) -> None:
+        """End the thread; a step still running ends it when it returns, waited for up to `wait_s` (at
+        the end of a run: a process must not exit under a step running in onnxruntime)."""
         if self._closed:
+            if wait_s and self.threaded:
+                self._thread.join(wait_s)
             return
         self._closed = True
         if self.threaded:
@@ -140,6 +161,16 @@ class PolicyCall:
                     abort()
             with contextlib.suppress(RuntimeError):  # unlocked: a step handed over is pending, and the
                 self._go.release()  # thread sees `_closed` before and after it
+            if wait_s:
+                self._thread.join(wait_s)
+
+    def _set_priority(self, fifo: os.sched_param | None) -> None:
+        """The policy thread back to its SCHED_FIFO priority, or (None) down to an ordinary thread: a
+        step given up at its deadline must not preempt an ordinary thread holding the GIL the loop needs."""
+        policy, param = (os.SCHED_FIFO, fifo) if fifo is not None else (os.SCHED_OTHER, os.sched_param(0))
+        with contextlib.suppress(OSError):  # the thread has ended
+            os.sched_setscheduler(self._tid, policy, param)
+        self._demoted = fifo is None
 
     def _judge(self) -> int:
         if self.last_ns > self.budget_ns:
@@ -150,11 +181,15 @@ class PolicyCall:
     # -- the policy's thread ----------------------------------------------------------------------
 
     def _work(self) -> None:
+        self._tid = threading.get_native_id()
         if not self.timing.lockstep:
             below_the_loop(self.timing.loop_priority)
+            if os.sched_getscheduler(0) == os.SCHED_FIFO:
+                self._fifo = os.sched_getparam(0)
             if self.timing.loop_cpus:
                 with contextlib.suppress(OSError, ValueError):  # refused as the loop's own would be
                     os.sched_setaffinity(0, self.timing.loop_cpus)
+        self._started.set()
         while True:
             self._go.acquire()
             if self._closed:

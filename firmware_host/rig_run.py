@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 
 # A policy step late this many times in a row latches SAFE (the first late step holds the last request).
 MAX_LATE_STEPS = 2
+STEP_END_WAIT_S = 5.0  # at the end of a run, for a step still running in onnxruntime to end
 
 
 @dataclass
@@ -128,6 +129,7 @@ class RigRun:
         self.timing = StepTiming(step_budget_ns(base_hz, rigs_in_loop), lockstep, loop_priority, loop_cpus)
         self.late_in_a_row = 0
         self.late_steps = 0
+        self.retired: list[PolicyCall] = []  # closed calls whose thread may still run a step
         self.active = PolicySlot(loaded, since_tick=0, timing=self.timing)
         self._bind_views()
         self.limits = loaded.limits
@@ -235,7 +237,7 @@ class RigRun:
                 log.error(
                     "%s: shadow policy raised %s: %s; shadow stopped", self.name, type(exc).__name__, exc
                 )
-                shadow.close()
+                self._retire(shadow.call)
                 self.shadow = None
 
     def supervise(self) -> None:
@@ -310,7 +312,7 @@ class RigRun:
         return PolicySlot(loaded, since_tick=0, timing=self.timing)
 
     def swap(self, slot: PolicySlot, record: dict[str, Any]) -> None:
-        self.active.call.close()
+        self._retire(self.active.call)
         self.active = slot
         self._bind_views()
         self.limits = slot.loaded.limits
@@ -323,14 +325,21 @@ class RigRun:
         if run is not None:
             run.since_tick = self.active.since_tick
         if self.shadow is not None:
-            self.shadow.close()
+            self._retire(self.shadow.call)
         self.shadow = run
 
+    def _retire(self, call: PolicyCall) -> None:
+        """Close a call (never waiting: this is the loop thread) and keep it until its thread ends."""
+        call.close()
+        self.retired = [c for c in self.retired if c.running]
+        if call.running:
+            self.retired.append(call)
+
     def close(self) -> None:
-        """End the policies' threads (the run is over)."""
-        self.active.call.close()
-        if self.shadow is not None:
-            self.shadow.close()
+        """End the policies' threads (the run is over), waiting a bounded time for a step still running."""
+        calls = [*self.retired, self.active.call, *([self.shadow.call] if self.shadow is not None else [])]
+        for call in calls:
+            call.close(wait_s=STEP_END_WAIT_S)
 
     # -- reports --------------------------------------------------------------------------------
 

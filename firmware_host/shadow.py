@@ -60,9 +60,6 @@ class ShadowRun:
         np.maximum(self.max_abs, self._diff, out=self.max_abs)
         self.ticks += 1
 
-    def close(self) -> None:
-        self.call.close()
-
     def report(self) -> dict[str, Any]:
         n = max(self.ticks, 1)
         return {

@@ -296,3 +296,6 @@ def test_a_deeply_nested_payload_is_refused_with_its_reason() -> None:
         "schedule payload rejected: nested deeper than msgpack decodes (more containers inside containers "
         "than its stack)"
     )
+    from spinal.policies.bundle import error_reason
+
+    assert error_reason(ValueError()) == "ValueError", "an error without text is named, never blank"

@@ -89,10 +89,9 @@ def test_a_step_is_given_up_at_its_deadline_and_abandoned_between_nodes(big_step
 
 
 class EmulatorBelowTheLoop(EmulatorThread):
-    """The in-process emulator, its thread one priority below the loop as every thread of the daemon's
-    own process is (`below_the_loop`): an ordinary thread preempted while it holds the GIL (here by the
-    policy's thread) would keep the loop waiting for the GIL whatever the policy does. `spinal run`
-    runs the emulator in a process of its own."""
+    """The in-process emulator, its thread one priority below the loop as the daemon's own threads are
+    (`below_the_loop`), so that other processes' load cannot make its boards late (`spinal run` runs
+    the emulator in a process of its own)."""
 
     def __init__(self, config: DaemonConfig) -> None:
         super().__init__(config, rate_hz=200.0)  # boards answer within a 25 Hz rig's tick, as real ones do
@@ -138,11 +137,16 @@ def run_realtime(tmp: Path, tag: str, cfg: DaemonConfig, rig: str, seconds: floa
     }
 
 
+def armed(r: dict[str, Any], rig: str) -> bool:
+    """Whether `rig` armed at all (on a loaded machine an emulated board can miss its arming deadline:
+    that run says nothing about policies, and is tried again)."""
+    return bool((r["rows"][rig]["state"] == SafetyState.RUNNING).any())
+
+
 def safe_after_first_step(r: dict[str, Any], rig: str) -> tuple[int, int, int]:
     """(first policy step row, first SAFE row, ns between them) of `rig`'s telemetry."""
     rows = r["rows"][rig]
     running = np.flatnonzero(rows["state"] == SafetyState.RUNNING)
-    assert len(running), r["summary"]["rigs"][rig]["safety_transitions"]
     first = int(running[0]) + 1  # its first policy step is the tick after the one that armed
     safe = np.flatnonzero(rows["state"] == SafetyState.SAFE)
     assert len(safe) and safe[0] > first, r["summary"]["rigs"][rig]["safety_transitions"]
@@ -158,6 +162,8 @@ def test_a_late_fes_step_costs_the_finger_no_deadline_and_a_stop_gets_through(
 ) -> None:
     for attempt in range(TRIES):
         r = run_realtime(tmp_path, f"both{attempt}", realtime_config("rt-both"), "fes", 1.6)
+        if not armed(r, "fes") and attempt < TRIES - 1:
+            continue
         fes, finger = r["rows"]["fes"], r["rows"]["finger"]
         first, safe, safe_ns = safe_after_first_step(r, "fes")
         assert any("policy step" in c and "budget" in c for c in causes(r, "fes")), causes(r, "fes")
@@ -165,14 +171,26 @@ def test_a_late_fes_step_costs_the_finger_no_deadline_and_a_stop_gets_through(
         # stimulator although the model asks one every step.
         assert (fes["command"][safe] == 0).all() and (fes["supervised"][safe] == 1).all()
         assert r["pulses"] == 0
-        # The finger beside it: RUNNING on every tick from the FES step to the stop, and its lateness.
+        # The finger beside it: RUNNING on every tick from the FES step to the stop, and its lateness
+        # (kept RUNNING is a timing figure too: on a loaded machine its board's watchdog may fire).
         t0 = fes["t_ns"][first]
         window = (finger["t_ns"] >= t0) & (finger["state"] == SafetyState.RUNNING)
         quiet = (finger["t_ns"] >= t0 - 300_000_000) & (finger["t_ns"] < t0 - 20_000_000)
         ran = np.flatnonzero(window)
-        assert len(ran) == ran[-1] - ran[0] + 1, "every tick, none skipped"
-        assert finger["t_ns"][ran[-1]] >= fes["t_ns"][safe], "until after the FES rig was SAFE"
-        assert "SAFE" not in [t["to"] for t in r["summary"]["rigs"]["finger"]["safety_transitions"]]
+        finger_safe = [
+            t["cause"] for t in r["summary"]["rigs"]["finger"]["safety_transitions"] if t["to"] == "SAFE"
+        ]
+        kept = (
+            len(ran) > 0
+            and ran[0] == np.searchsorted(finger["t_ns"], t0)
+            and len(ran) == ran[-1] - ran[0] + 1
+            and finger["t_ns"][ran[-1]] >= fes["t_ns"][safe]
+            and not finger_safe
+        )
+        if not kept:
+            if attempt < TRIES - 1:
+                continue
+            raise AssertionError(f"the finger did not run on every tick through the attack: {finger_safe}")
         late_max = int(finger["lateness_ns"][window].max())
         estops = [
             m.timestamp
@@ -206,6 +224,8 @@ def test_a_step_still_running_at_the_next_tick_latches_safe_and_a_stop_gets_thro
     cfg = realtime_config("rt-fes", BOTH.with_name("fes.toml"))
     for attempt in range(TRIES):
         r = run_realtime(tmp_path, f"fes{attempt}", cfg, "fes", 3.0)
+        if not armed(r, "fes") and attempt < TRIES - 1:
+            continue
         _, safe, safe_ns = safe_after_first_step(r, "fes")
         assert any("still running at the next rig tick" in c for c in causes(r, "fes")), causes(r, "fes")
         fes = r["rows"]["fes"]

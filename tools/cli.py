@@ -286,7 +286,10 @@ def cmd_policy_verify(args: argparse.Namespace) -> int:
                 trust = TrustPolicy(True, trust.trusted_keys | trusted)
             loaded = load_policy(data, config, trust)
             bundle = loaded.bundle
-            where = f"binds to rig {loaded.rig} of {args.config}"
+            where = (
+                f"binds to rig {loaded.rig} of {args.config}, its step {loaded.step_ns / 1e6:.3g} ms at "
+                f"worst of its {loaded.budget_ns / 1e6:.3g} ms budget"
+            )
         else:
             bundle = unpack_bundle(data)
             check_trust(bundle, TrustPolicy(bool(trusted), trusted))

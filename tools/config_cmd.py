@@ -120,13 +120,14 @@ def check_config(path: Path, config: DaemonConfig | None = None) -> CheckReport:
         except OSError as exc:
             raise DaemonError(f"cannot read policy file {rig.policy.path}: {exc.strerror or exc}") from None
         try:
-            loaded = load_for_rig(data, rig, config.loop.base_hz, trust)
+            loaded = load_for_rig(data, rig, config.loop.base_hz, trust, rigs_in_loop=len(config.rigs))
         except PolicyRejected as exc:
             raise DaemonError(f"policy {rig.policy.path}: {exc}") from None
         m = loaded.bundle.manifest
         report.lines.append(
             f"policy {rig.policy.path.name}: {m.name} v{m.version} ({m.kind}, {m.rate_hz:g} Hz) binds to rig "
-            f"{rig.name}: {len(m.observations)} observations, {len(m.actions)} actions"
+            f"{rig.name}: {len(m.observations)} observations, {len(m.actions)} actions; its step "
+            f"{loaded.step_ns / 1e6:.3g} ms at worst of its {loaded.budget_ns / 1e6:.3g} ms budget"
         )
     if config.store_dir is not None:
         report.lines.append(_store_line(config.store_dir, [r.kind for r in config.rigs]))
