@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import hashlib
+import itertools
 import json
 import resource
 import subprocess
@@ -309,9 +310,12 @@ def upload(address: str, data: bytes) -> tuple[str, float]:
 
 
 def uploader_main(what: str, address: str, duration_s: float) -> None:
-    """The upload attacker, a process of its own: the same file committed again and again, then a
-    quick policy (the next request is served); one JSON line of what came back."""
+    """The upload attacker, a process of its own: says it is ready, waits for "go", commits the same file
+    again and again for `duration_s`, then a quick policy (the next request is served); one JSON line of
+    what came back."""
     data = policy_file(bomb() if what == "upload_bomb" else many_nodes(), what)
+    print(json.dumps({"ready": True}), flush=True)
+    sys.stdin.readline()
     answers: list[str] = []
     seconds: list[float] = []
     end = time.monotonic() + duration_s
@@ -330,13 +334,25 @@ def uploader_main(what: str, address: str, duration_s: float) -> None:
     print(json.dumps(result), flush=True)
 
 
-def keep_uploading(run: Run, name: str, duration_s: float) -> dict[str, Any]:
-    out = subprocess.run(
-        [sys.executable, "-m", "bench.policy_overrun", "--uploader", name, "--to", run.control.address,
-         "--duration", str(duration_s)],
-        cwd=ROOT, capture_output=True, text=True, timeout=duration_s + 120, check=True,
-    )  # fmt: skip
-    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+class Uploader:
+    """The upload attacker's process, started (imports and model built) before the stretch it attacks."""
+
+    def __init__(self, name: str, address: str, duration_s: float) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "bench.policy_overrun", "--uploader", name, "--to", address,
+             "--duration", str(duration_s)],
+            cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert self.proc.stdout is not None
+        json.loads(self.proc.stdout.readline())
+
+    def attack(self) -> dict[str, Any]:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write("go\n")
+        self.proc.stdin.flush()
+        result = dict(json.loads(self.proc.stdout.readline()))
+        self.proc.wait(timeout=60)
+        return result
 
 
 def attack_policy(name: str) -> Any:
@@ -350,33 +366,32 @@ def attack_policy(name: str) -> Any:
         onnx_check.MAX_STEP_FLOP, onnx_check.MAX_TENSOR_ELEMENTS = 1 << 30, 1 << 22
 
 
-def safe_on_the_wire(run: Run, rows: dict[str, Any], frames: list[Any], a0: int, a1: int) -> dict[str, Any]:
-    """For each late first step of the FES rig in the attack stretch, the time to the first all-brakes
-    RPDO1 frame the daemon sent after it."""
-    fes = rows["fes"]
+def safe_on_the_wire(run: Run, frames: list[Any], a0: int, a1: int) -> dict[str, Any]:
+    """For each SAFE the FES rig's policy caused in the attack stretch: the time from that RUNNING
+    spell's first policy step (the tick after it armed) to the first RPDO1 frame with every brake on
+    that the daemon sent at or after the SAFE tick."""
     node = int(run.cfg.rig("fes").exoskeleton["node_id"])
     cob = co.cob_id(co.Function.RPDO1, node)
     braked = sorted(
         m.timestamp for m in frames
         if not m.is_rx and m.arbitration_id == cob and all(ex.RPDO1.unpack(bytes(m.data)))
     )  # fmt: skip
-    state = fes["state"]
-    starts = [
-        int(fes["t_ns"][i + 1])
-        for i in range(len(state) - 1)
-        if state[i] == SafetyState.RUNNING and (i == 0 or state[i - 1] != SafetyState.RUNNING)
-        and a0 <= fes["t_ns"][i] < a1
-    ]  # fmt: skip
+    t0 = run.daemon.started_ns
+    transitions = run.daemon.rig("fes").supervisor.summary(t0)
     waits = []
-    for t in starts:
-        wall = (t + run.offset_ns) / 1e9
-        after = [b for b in braked if b >= wall]
+    for before, t in itertools.pairwise(transitions):
+        at = t0 + round(t["t_s"] * 1e9)
+        if t["to"] != "SAFE" or "policy" not in t["cause"] or before["to"] != "RUNNING" or not a0 <= at < a1:
+            continue
+        first_step = (t0 + round(before["t_s"] * 1e9) + round(FES_PERIOD_S * 1e9) + run.offset_ns) / 1e9
+        safe_wall = (at + run.offset_ns) / 1e9
+        after = [b for b in braked if b >= safe_wall - 0.0005]
         if after:
-            waits.append((after[0] - wall) * 1e3)
+            waits.append((after[0] - first_step) * 1e3)
     return {
-        "late_first_steps": len(starts),
-        "to_safe_on_wire_ms_median": round(float(np.median(waits)), 1) if waits else None,
-        "to_safe_on_wire_ms_max": round(float(max(waits)), 1) if waits else None,
+        "policy_safes": len(waits),
+        "first_step_to_safe_on_wire_ms_median": round(float(np.median(waits)), 1) if waits else None,
+        "first_step_to_safe_on_wire_ms_max": round(float(max(waits)), 1) if waits else None,
     }
 
 
@@ -408,6 +423,7 @@ def run_attack(name: str, duration_s: float, tmp: Path) -> dict[str, Any]:
             keep_arming(run, time.monotonic() + duration_s)  # the FES rig's repetitions end every 2 s
             q1 = time.perf_counter_ns()
             quiet_stop = run.estop(when_busy=False)
+            uploader = Uploader(name, run.control.address, duration_s) if name.startswith("upload") else None
             run.running()
             a0 = time.perf_counter_ns()
             end = time.monotonic() + duration_s
@@ -420,7 +436,8 @@ def run_attack(name: str, duration_s: float, tmp: Path) -> dict[str, Any]:
                     run.daemon.activate(loaded)
                 keep_arming(run, end)
             else:
-                uploads = keep_uploading(run, name, duration_s)
+                assert uploader is not None
+                uploads = uploader.attack()
             a1 = time.perf_counter_ns()
             attack_stop = run.estop(when_busy=name.startswith("onnx") and name != "onnx_shadow")
             peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -442,7 +459,7 @@ def run_attack(name: str, duration_s: float, tmp: Path) -> dict[str, Any]:
         "finger_under_attack": {**lateness(rows["finger"], a0, a1), "safe": len(safes("finger", a0, a1))},
         "fes_policy_safe_in_attack": len(in_attack),
         "fes_safe_causes": sorted({t["cause"].split(" (")[0] for t in in_attack}),
-        "fes_safe_on_wire": safe_on_the_wire(run, rows, frames, a0, a1),
+        "fes_safe_on_wire": safe_on_the_wire(run, frames, a0, a1),
         "estop_to_wire_ms": {
             "quiet": estop_on_the_wire(frames, quiet_stop["sent"]),
             "attack": estop_on_the_wire(frames, attack_stop["sent"]),
@@ -455,7 +472,7 @@ def run_attack(name: str, duration_s: float, tmp: Path) -> dict[str, Any]:
     if uploads is not None:
         figures["uploads"] = uploads
     quiet, attack = figures["finger_quiet"], figures["finger_under_attack"]
-    wire = figures["fes_safe_on_wire"]["to_safe_on_wire_ms_max"]
+    wire = figures["fes_safe_on_wire"]["first_step_to_safe_on_wire_ms_max"]
     stop = figures["estop_to_wire_ms"]["attack"]
     figures["pass"] = {
         "finger_misses": attack["misses"] <= quiet["misses"] and attack["safe"] <= quiet["safe"],

@@ -72,6 +72,7 @@ class PolicyCall:
         self.last_ns = 0  # the last step's time (CPU, or wall when it was given up)
         self.steps = 0
         self.late = 0
+        self.late_in_a_row = 0  # late steps in a row that were late by their own work (or stuck)
         self._wait_s = (
             max(timing.budget_ns / 1e9, LOCKSTEP_STUCK_S) if timing.lockstep else timing.budget_ns / 1e9
         )
@@ -79,6 +80,9 @@ class PolicyCall:
         if not self.threaded:
             return
         self._tick = 0
+        self._begun = False
+        self._counted = False
+        self._deadline_ns = 0
         self._tid = 0
         self._fifo: os.sched_param | None = None  # the thread's SCHED_FIFO priority, where granted
         self._demoted = False
@@ -114,16 +118,23 @@ class PolicyCall:
             self._set_priority(self._fifo)
         t0 = time.perf_counter_ns()
         self._tick = tick
+        self._begun = False
+        self._deadline_ns = t0 + self.budget_ns
         self._go.release()
         if not self._done.acquire(True, self._wait_s):
             self.busy = True
             self.last_ns = time.perf_counter_ns() - t0
             self.late += 1
-            abort = getattr(self.policy, "abort_step", None)
-            if abort is not None:
-                abort()
-            if self._fifo is not None:  # what is left of the step preempts no one
-                self._set_priority(None)
+            # A step that had begun counts at once; one not yet begun (the thread was kept from its core)
+            # is left to run, and counts once it has returned, if its own CPU time was over (`poll`).
+            self._counted = self._begun
+            if self._counted:
+                self.late_in_a_row += 1
+                abort = getattr(self.policy, "abort_step", None)
+                if abort is not None:
+                    abort()
+                if self._fifo is not None:  # what is left of the step preempts no one
+                    self._set_priority(None)
             return LATE
         self.last_ns = self._cpu_ns
         if self._error is not None:
@@ -132,13 +143,20 @@ class PolicyCall:
         return self._judge()
 
     def poll(self) -> bool:
-        """Whether a step given up at its deadline is still running (it is dropped once it returns)."""
+        """Whether a step given up at its deadline is still running. Once it has returned it is dropped,
+        and judged on its own CPU time: late by the clock but not by its own work (its thread kept from
+        its core), it no longer counts; begun late but over its budget, it does."""
         if self.busy and self._done.acquire(False):
             self.busy = False
             self._error = None
             clear = getattr(self.policy, "clear_abort", None)
             if clear is not None:
                 clear()
+            over = self._cpu_ns > self.budget_ns
+            if self._counted and not over:
+                self.late_in_a_row -= 1
+            elif over and not self._counted:
+                self.late_in_a_row += 1
         return self.busy
 
     @property
@@ -175,7 +193,9 @@ class PolicyCall:
     def _judge(self) -> int:
         if self.last_ns > self.budget_ns:
             self.late += 1
+            self.late_in_a_row += 1
             return LATE
+        self.late_in_a_row = 0
         return OK
 
     # -- the policy's thread ----------------------------------------------------------------------
@@ -194,7 +214,10 @@ class PolicyCall:
             self._go.acquire()
             if self._closed:
                 return
+            if self._fifo is not None and time.perf_counter_ns() > self._deadline_ns:
+                self._set_priority(None)  # begun after its deadline: it runs as the loop left it, ordinary
             t0 = time.thread_time_ns()
+            self._begun = True
             try:
                 self.policy.step(self.obs, self._tick, self.act)
             except BaseException as exc:  # handed to the loop thread, which latches SAFE on it

@@ -127,7 +127,6 @@ class RigRun:
             on_running=self._on_running,
         )
         self.timing = StepTiming(step_budget_ns(base_hz, rigs_in_loop), lockstep, loop_priority, loop_cpus)
-        self.late_in_a_row = 0
         self.late_steps = 0
         self.retired: list[PolicyCall] = []  # closed calls whose thread may still run a step
         self.active = PolicySlot(loaded, since_tick=0, timing=self.timing)
@@ -213,16 +212,14 @@ class RigRun:
             return
         if late:  # its actions are not used: the last request holds, as between a slow policy's steps
             self.late_steps += 1
-            self.late_in_a_row += 1
-            if self.late_in_a_row >= MAX_LATE_STEPS:
+            if call.late_in_a_row >= MAX_LATE_STEPS:
                 self.supervisor.fault(
-                    f"policy step over its {call.budget_ns / 1e6:.3g} ms budget {self.late_in_a_row} times "
+                    f"policy step over its {call.budget_ns / 1e6:.3g} ms budget {call.late_in_a_row} times "
                     f"in a row (the last took {call.last_ns / 1e6:.3g} ms)",
                     self.rig_tick,
                     self.now_ns,
                 )
             return
-        self.late_in_a_row = 0
         if self._act_view is not None:
             self._act_view[:] = slot.act
         else:
@@ -292,7 +289,7 @@ class RigRun:
         """Start the active (and shadow) policy's episode at this rig tick (a step still running past
         its deadline keeps the policy: the next rig tick faults on it)."""
         self.active.since_tick = tick
-        self.late_in_a_row = 0
+        self.active.call.late_in_a_row = 0
         if not self.active.call.poll():
             self.active.loaded.policy.reset()
         self.signals.requested[:] = self.signals.command

@@ -88,6 +88,35 @@ def test_a_step_is_given_up_at_its_deadline_and_abandoned_between_nodes(big_step
         call.close()
 
 
+class Sleeper:
+    """A threaded policy late by the clock but not by its own work (its step waits, using no CPU), as a
+    step whose thread is kept from its core is."""
+
+    releases_gil = True
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def step(self, observation: np.ndarray, tick: int, out: np.ndarray) -> None:
+        time.sleep(0.005)
+        out[:] = 1.0
+
+
+def test_a_step_late_by_the_clock_but_not_by_its_own_work_does_not_count(big_steps: None) -> None:
+    """Both are late (their actions unused); only the one over its budget in CPU counts towards SAFE."""
+    for policy, counts in ((Sleeper(), 0), (executor(chain(4, n=1024)), 1)):
+        call = PolicyCall(policy, 3, 4, StepTiming(budget_ns=1_000_000), "count")  # type: ignore[arg-type]
+        try:
+            assert call.run(0) == LATE
+            end = time.monotonic() + 30.0
+            while call.poll():
+                assert time.monotonic() < end
+                time.sleep(0.001)
+            assert call.late_in_a_row == counts, type(policy).__name__
+        finally:
+            call.close(wait_s=5.0)
+
+
 class EmulatorBelowTheLoop(EmulatorThread):
     """The in-process emulator, its thread one priority below the loop as the daemon's own threads are
     (`below_the_loop`), so that other processes' load cannot make its boards late (`spinal run` runs
