@@ -159,3 +159,24 @@ def test_a_slow_pure_python_policy_steps_inline_and_goes_safe_on_its_second_late
     _, rows = h.daemon.telemetry("finger")
     safe = rows["state"] == SafetyState.SAFE
     assert safe.sum() > 100 and (rows["command"][safe] == 250.0).all()
+
+
+class EveryOther(Burner):
+    """Late on every odd step (3 ms of CPU against the finger's 2 ms), quick on every even one."""
+
+    def step(self, observation: np.ndarray, tick: int, out: np.ndarray) -> None:
+        if tick % 2:
+            Burner.step(self, observation, tick, out)
+        else:
+            out[:] = 300.0
+
+
+def test_late_steps_that_never_come_twice_in_a_row_hold_without_latching(finger_config: DaemonConfig) -> None:
+    sniffer = Sniffer(finger_config, "can0")
+    policy = EveryOther(contract_of(finger_config), 0.003)
+    h = Lockstep(finger_config, RunOptions(duration_s=1.0, lockstep=True), policies={"finger": policy})
+    summary = h.run()
+    sniffer.collect()
+    assert [to for _, to, _ in transitions(summary, "finger")] == ["ARMING", "RUNNING", "IDLE"]
+    assert summary["rigs"]["finger"]["policy_steps"]["late"] > 50
+    assert max(max(v) for v in sniffer.torques_ma().values()) <= 300.0 + 1e-3, "no late 900 mA on the wire"
