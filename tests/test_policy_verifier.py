@@ -17,11 +17,24 @@ from spinal.firmware_host.control.verifier import Verifier
 from spinal.firmware_host.policy_loader import PolicyRejected, load_policy
 
 
+def started(v: Verifier) -> Verifier:
+    """The worker up (a spawned interpreter importing onnxruntime can take a while on a loaded machine)."""
+    end = time.monotonic() + 300.0
+    while True:
+        try:
+            v.verify(b"")
+        except PolicyRejected as exc:
+            if "still starting" not in str(exc) or time.monotonic() > end:
+                return v
+        else:
+            return v
+
+
 @pytest.fixture
 def verifier(request: pytest.FixtureRequest) -> Iterator[Verifier]:
     v = Verifier(load_config(FES_CONFIG), **getattr(request, "param", {}))
     v.start()
-    yield v
+    yield started(v)
     v.close()
 
 
@@ -47,7 +60,7 @@ def test_the_worker_verifies_as_the_daemon_does(verifier: Verifier) -> None:
     }
     with pytest.raises(PolicyRejected, match="not a msgpack policy file"):
         verifier.verify(b"not a policy")
-    both = Verifier(load_config(FES_CONFIG.with_name("finger_fes.toml")))
+    both = started(Verifier(load_config(FES_CONFIG.with_name("finger_fes.toml"))))
     try:
         with pytest.raises(PolicyRejected, match=r"policy step takes .* its share of the 5 ms tick"):
             both.verify(policy_file(chain(3)))  # timed in the worker too
@@ -69,7 +82,7 @@ def test_a_model_that_needs_more_memory_than_allowed_is_refused_and_the_next_is_
 
 
 def test_a_verification_past_its_timeout_is_killed_and_the_next_request_is_served() -> None:
-    verifier = Verifier(load_config(FES_CONFIG))
+    verifier = started(Verifier(load_config(FES_CONFIG)))
     try:
         served_after_a_kill(verifier)
     finally:
