@@ -4,6 +4,7 @@ daemons with their control process for the control-channel tests."""
 from __future__ import annotations
 
 import itertools
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -12,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 from spinal.firmware_host.config import ControlConfig, DaemonConfig, load_config
 
@@ -20,6 +22,19 @@ FINGER_CONFIG = ROOT / "configs" / "finger.toml"
 TOKEN = "test-token-not-secret"
 COME_UP_S = 120.0  # a bound on waiting, not a timing claim: a loaded machine only makes it slower
 _channels = itertools.count()
+
+# CI (and `make mutation`) runs every property test on the same derandomized examples and replays nothing
+# from .hypothesis/: a failure there is the code's, reproducible, and pinned with @example once found.
+# Nor may the machine's load fail one: no per-example deadline, no too-slow health check.
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    database=None,
+    print_blob=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if os.environ.get("CI") else "default"))
 
 
 @pytest.fixture
@@ -100,6 +115,13 @@ class LiveDaemon:
     def unix(self) -> Path:
         return self.control.unix_path
 
+    @property
+    def token(self) -> str:
+        """The daemon's own control token (a test may have given it another than TOKEN)."""
+        from spinal.firmware_host.control.process import control_token
+
+        return control_token(self.daemon.config)
+
     def client(self, token: str | None = TOKEN, timeout: float = 30.0) -> Any:
         from spinal.firmware_host.control.protocol import ControlClient
 
@@ -131,7 +153,7 @@ class LiveDaemon:
                 return until()
             for run, state in zip(self.daemon.rigs, states, strict=True):
                 if state == "SAFE" or state == "ESTOP" or (state == "IDLE" and arm_idle):
-                    with self.client() as c:
+                    with self.client(self.token) as c:
                         if state == "ESTOP":
                             c.call("disarm", rig=run.name)
                         c.call("arm", rig=run.name)
@@ -147,18 +169,23 @@ class LiveDaemon:
         return self.summary
 
 
-def start_live(cfg: DaemonConfig, tmp: Path) -> LiveDaemon:
+def start_live(cfg: DaemonConfig, tmp: Path, limits: Any = None) -> LiveDaemon:
     """Start the control process, the daemon on a thread with its store, attach them, start the
-    emulator, and wait for RUNNING: the order `spinal run` uses."""
+    emulator, and wait for RUNNING: the order `spinal run` uses. `limits` (ServerLimits) replaces the
+    test budgets below, e.g. with the shipped ones."""
     from spinal.device_sim.inprocess import EmulatorThread
     from spinal.firmware_host.control.process import ControlProcess
     from spinal.firmware_host.control.server import ServerLimits
     from spinal.firmware_host.daemon import Daemon, RunOptions
     from spinal.firmware_host.policy_store import PolicyStore
 
-    # A work budget no test reaches: uploads of tiny chunks would otherwise wait for it (the budget
-    # has tests of its own, in test_control_server.py).
-    control = ControlProcess.start(cfg, limits=ServerLimits(work_per_s=1e6, work_burst=1e6))
+    # A work budget no test reaches: uploads of tiny chunks would otherwise wait for it, and refusals
+    # of wrong tokens for the guess rate (both have tests of their own, in test_control_server.py and
+    # test_control_stops.py).
+    limits = limits or ServerLimits(
+        work_per_s=1e6, work_burst=1e6, open_work_per_s=1e6, open_work_burst=1e6, token_checks_per_s=1e6
+    )
+    control = ControlProcess.start(cfg, limits=limits)
     try:
         assert cfg.store_dir is not None
         options = RunOptions(duration_s=0, telemetry_path=tmp / "live.tlm")

@@ -116,6 +116,11 @@ def _apply_run_overrides(config, args: argparse.Namespace):  # type: ignore[no-u
     return config
 
 
+def _estop_on_sigusr1(daemon: Any) -> None:
+    """SIGUSR1 e-stops every rig: the stop that needs no connection and no control process."""
+    signal.signal(signal.SIGUSR1, lambda signum, frame: daemon.request_estop("e-stop by signal SIGUSR1"))
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from spinal.firmware_host.config import ConfigError, load_config
     from spinal.firmware_host.daemon import Daemon, DaemonError, RunOptions
@@ -181,6 +186,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 emulator_thread = EmulatorThread(config)
             daemon = Daemon(config, options, store=store)
             run = daemon.run
+            _estop_on_sigusr1(daemon)  # before the channel serves: whoever can reach it can signal too
             if control is not None:
                 control.attach(daemon)  # after the daemon recorded its starting policies in the store
             if emulator_thread is not None:
@@ -199,6 +205,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    _estop_on_sigusr1(daemon)
     try:
         summary = run()
         add_measured_load(summary, config)
@@ -319,7 +326,10 @@ def cmd_policy_verify(args: argparse.Namespace) -> int:
                 trust = TrustPolicy(True, trust.trusted_keys | trusted)
             loaded = load_policy(data, config, trust)
             bundle = loaded.bundle
-            where = f"binds to rig {loaded.rig} of {args.config}"
+            where = (
+                f"binds to rig {loaded.rig} of {args.config}, its step {loaded.step_ns / 1e6:.3g} ms at "
+                f"worst of its {loaded.budget_ns / 1e6:.3g} ms budget"
+            )
         else:
             bundle = unpack_bundle(data)
             check_trust(bundle, TrustPolicy(bool(trusted), trusted))
@@ -509,7 +519,8 @@ def build_parser() -> argparse.ArgumentParser:
         "(telemetry, CAN log, stats or plot) could not be written in full, e.g. the disk filled: the run "
         "itself went on untouched and the summary's write_failures names each file and what it lost; "
         "1 an internal error. When several apply, the first in this order wins: bus lost, e-stop, "
-        "arming timeout, SAFE, record lost.",
+        "arming timeout, SAFE, record lost. Signals: SIGINT or SIGTERM finish the run; SIGUSR1 e-stops "
+        "every rig (a stop that needs no connection); a control process that dies latches every rig SAFE.",
     )
     run.add_argument("config", help="TOML config, e.g. configs/finger.toml")
     run.add_argument(

@@ -18,9 +18,12 @@ docs/control.md describes every op with its replies and errors.
 Limits (the server is in `server.py`): a connection may send frames of at most MAX_OPEN_FRAME_BYTES
 until one of its requests carries the right token, then MAX_FRAME_BYTES, and has one request in hand
 at a time; a frame must arrive within 10 s of its first byte and is answered within 30 s; at most 32
-connections; all of them share a budget of work per second (stops are served first); policy files
-are at most MAX_POLICY_BYTES. A refusal of a frame is one error frame with `id` null, then the server
-hangs up.
+connections, 16 of them without the token, and 16 more where only a stop is served; all of them share a
+budget of work per second (stops have their own, and go first); wrong tokens are checked at a bounded
+rate; policy files are at most MAX_POLICY_BYTES. A refusal of a frame is one error frame with `id`
+null, then the server hangs up (the client raises ServerRefused). A stop may also come as a datagram
+(one msgpack map, at most MAX_DATAGRAM_BYTES) to the stop socket: UDP on the TCP port's number, or
+`PATH.stop` beside the Unix socket; `send_stop_datagram` sends one.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ MAX_FRAME_BYTES = 1024 * 1024
 MAX_OPEN_FRAME_BYTES = 16 * 1024
 MAX_POLICY_BYTES = 1 * 1024 * 1024
 MIN_SHA_PREFIX = 8
+MAX_DATAGRAM_BYTES = 1024  # a stop datagram (one msgpack map, no length prefix), and its answer
+STOP_SOCKET_SUFFIX = ".stop"  # the Unix datagram socket beside `unix_socket`
 
 READ_OPS = frozenset({"status", "list", "subscribe"})
 STOP_OPS = frozenset({"estop", "disarm"})
@@ -66,6 +71,11 @@ class ProtocolError(RuntimeError):
     """A frame that is not a length-prefixed msgpack map, or a connection that ended mid-frame."""
 
 
+class ServerRefused(ProtocolError):
+    """The server refused a frame or the connection itself (an error frame with `id` null, then it hangs
+    up); the message is its reason. A later connection may be served."""
+
+
 class RequestFailed(RuntimeError):
     """The daemon refused a request; the message is its reason, verbatim."""
 
@@ -81,10 +91,16 @@ def read_token(path: Path) -> str:
     return token
 
 
-def encode_frame(message: dict[str, Any], limit: int = MAX_FRAME_BYTES) -> bytes:
+def encode_message(message: dict[str, Any], limit: int) -> bytes:
+    """One map as msgpack, at most `limit` bytes (a datagram is one of these, a frame's body another)."""
     body = msgpack.packb(message, use_bin_type=True)
     if len(body) > limit:
         raise ProtocolError(f"frame of {len(body)} bytes exceeds {limit}")
+    return bytes(body)
+
+
+def encode_frame(message: dict[str, Any], limit: int = MAX_FRAME_BYTES) -> bytes:
+    body = encode_message(message, limit)
     return _LENGTH.pack(len(body)) + body
 
 
@@ -164,6 +180,36 @@ class Address:
         return f"unix:{self.unix_path}" if self.unix_path else f"{self.host}:{self.port}"
 
 
+def stop_datagram_target(address: Address) -> tuple[socket.AddressFamily, Any]:
+    """Where a stop datagram goes for a control address: the UDP port of the same number, or the Unix
+    datagram socket beside the stream socket (`PATH.stop`)."""
+    if address.unix_path is not None:
+        return socket.AF_UNIX, address.unix_path + STOP_SOCKET_SUFFIX
+    family = socket.AF_INET6 if ":" in address.host else socket.AF_INET
+    return family, (address.host, address.port)
+
+
+def send_stop_datagram(
+    address: Address, message: dict[str, Any], timeout_s: float = 0.5, tries: int = 4
+) -> dict[str, Any]:
+    """Send a stop as a datagram (no connection) and return the daemon's answer; the stop is sent again
+    after each `timeout_s` without one (a stop is idempotent). OSError or TimeoutError if none came."""
+    family, target = stop_datagram_target(address)
+    with socket.socket(family, socket.SOCK_DGRAM) as sock:
+        if family == socket.AF_UNIX:
+            sock.bind("")  # an autobound abstract address, so the daemon can answer
+        sock.settimeout(timeout_s)
+        data = encode_message(message, MAX_DATAGRAM_BYTES)
+        for _ in range(tries):
+            sock.sendto(data, target)
+            try:
+                reply, _ = sock.recvfrom(MAX_DATAGRAM_BYTES)
+            except TimeoutError:
+                continue
+            return decode_body(reply, REPLY_LIMITS)
+    raise TimeoutError(f"no answer to the stop datagram sent {tries} times to {target}")
+
+
 class ControlClient:
     """A blocking request/reply client; `call` raises RequestFailed with the daemon's reason."""
 
@@ -201,14 +247,30 @@ class ControlClient:
         self._sock.sendall(encode_frame(request))
         return self._next_id
 
+    def _refusal(self) -> str | None:
+        """The reason in an error frame the server sent before it hung up, if one is there to read."""
+        try:
+            reply = self.receive()
+        except (OSError, ProtocolError):
+            return None
+        return str(reply.get("error")) if reply.get("id") is None and reply.get("ok") is False else None
+
     def receive(self) -> dict[str, Any]:
         if self._sock is None:
             raise ProtocolError("not connected")
         return read_frame(self._sock)
 
     def call(self, op: str, **args: Any) -> dict[str, Any]:
-        request_id = self.send(op, **args)
+        try:
+            request_id = self.send(op, **args)
+        except (BrokenPipeError, ConnectionResetError):
+            reason = self._refusal()  # the server hung up first: it may have said why
+            if reason is None:
+                raise
+            raise ServerRefused(reason) from None
         reply = self.receive()
+        if reply.get("id") is None and reply.get("ok") is False:
+            raise ServerRefused(str(reply.get("error", "refused")))
         if reply.get("id") != request_id:
             raise ProtocolError(f"reply id {reply.get('id')} does not match request {request_id}")
         if not reply.get("ok"):
