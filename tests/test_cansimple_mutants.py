@@ -19,7 +19,7 @@ NON_FINITE = [math.nan, -math.nan, math.inf, -math.inf]
 def test_torque_batch_packs_back_to_back_payloads() -> None:
     assert cs.TorqueBatch(2).pack([1.5, -0.25]) == ONE_AND_A_HALF + MINUS_QUARTER
     assert cs.TorqueBatch(1).pack([-0.25]) == MINUS_QUARTER
-    assert cs.pack_input_torque(1.5) == ONE_AND_A_HALF
+    assert cs.encode_input_torque(3, 1.5) == (0x00E | 3 << 5, ONE_AND_A_HALF)
 
 
 @pytest.mark.parametrize("bad", NON_FINITE)
@@ -34,8 +34,6 @@ def test_torque_batch_refuses_a_non_finite_torque_in_any_slot(bad: float, slot: 
 @pytest.mark.parametrize("bad", NON_FINITE)
 def test_single_torque_packers_refuse_non_finite(bad: float) -> None:
     with pytest.raises(ValueError, match="not finite"):
-        cs.pack_input_torque(bad)
-    with pytest.raises(ValueError, match="not finite"):
         cs.encode_input_torque(3, bad)
 
 
@@ -44,7 +42,7 @@ def test_torque_packers_refuse_float32_overflow() -> None:
     with pytest.raises(ValueError, match="overflows float32"):
         cs.TorqueBatch(2).pack([0.0, big])
     with pytest.raises(ValueError, match="overflows float32"):
-        cs.pack_input_torque(-big)
+        cs.encode_input_torque(3, -big)
     with pytest.raises(ValueError, match="overflows float32"):
         cs.encode_input_torque(3, big)
 

@@ -73,10 +73,9 @@ class Board:
 
     arming_steps = 3
 
-    def __init__(self, disarm_after_write: bool | None = None) -> None:
+    def __init__(self, disarm_after_write: bool = True) -> None:
         self.calls: list[tuple[str, int]] = []
-        if disarm_after_write is not None:
-            self.disarm_after_write = disarm_after_write
+        self.disarm_after_write = disarm_after_write
 
     def arm_step(self, step: int, now_ns: int) -> None:
         self.calls.append((f"arm{step}", now_ns))
