@@ -17,8 +17,8 @@ import numpy as np
 from bench.common import emit, machine
 from spinal.policies import tile_q
 from spinal.policies.contract import Contract
+from spinal.policies.tiles import IndexTable, TileCoder, TileSpec
 from spinal.tools.train import sarsa
-from spinal.tools.train.tiles import IndexTable, TileCoder, TileSpec
 
 SPEC = TileSpec(lo=(0.399, 43.7, 42.4, 4.3), hi=(0.409, 48.3, 43.6, 8.1), tiles=(10, 10, 20, 35), tilings=4)
 

@@ -19,8 +19,8 @@ from pathlib import Path
 from bench.common import emit, machine
 from spinal.tools.evaluate import soft as evaluation
 from spinal.tools.identify import soft_memory
+from spinal.tools.learn.backends import make_backend
 from spinal.tools.train import sarsa
-from spinal.tools.train.backends import make_backend
 
 
 def main() -> None:

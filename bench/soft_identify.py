@@ -20,7 +20,7 @@ import numpy as np
 
 from bench.common import ROOT, emit, machine
 from spinal.tools.identify import soft_workspace
-from spinal.tools.train.backends import make_backend
+from spinal.tools.learn.backends import make_backend
 
 CONFIG = ROOT / "configs" / "soft.toml"
 GRID = 6**6

@@ -24,7 +24,7 @@ import numpy as np
 
 from spinal.policies.arrays import decode_array, encode_array
 from spinal.policies.contract import Contract
-from spinal.tools.train.tiles import EMPTY, IndexTable, ScalarTileCoder, TileSpec
+from spinal.policies.tiles import EMPTY, IndexTable, ScalarTileCoder, TileSpec
 
 KIND = "tile_q"
 OBSERVATIONS: tuple[tuple[str, str], ...] = (("tip.x_mm", "mm"), ("tip.y_mm", "mm"), ("tip.z_mm", "mm"))

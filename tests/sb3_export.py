@@ -12,8 +12,8 @@ import torch
 from fes_synthetic import small_surrogate
 from stable_baselines3 import PPO
 
-from spinal.device_sim.rigs.fes_elbow.envs import FesTask, SurrogateEnv
 from spinal.tools.export.onnx_export import fes_discrete_policy
+from spinal.tools.rigs.fes_elbow.envs import FesTask, SurrogateEnv
 
 
 class Normalised(gymnasium.ObservationWrapper):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from spinal.tools.learn.backends import LocalBackend, ensure_initialised, make_backend
 from spinal.tools.train import pi2, toy
-from spinal.tools.train.backends import LocalBackend, ensure_initialised, make_backend
 from spinal.tools.train.rollout import EVALUATE, EXPLORE, task_seed
 
 PLANT = toy.PointMass(ticks=60)

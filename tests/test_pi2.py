@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from spinal.policies import dmp, schedule, synergy
+from spinal.tools.learn.backends import make_backend
 from spinal.tools.train import pi2, pi2_dmp, toy
-from spinal.tools.train.backends import make_backend
 from spinal.tools.train.pi2 import cost_to_go, exp_weights, project_noise, time_average, weighted_noise
 from spinal.tools.train.rollout import Rollout
 

@@ -13,8 +13,8 @@ from spinal.firmware_host.protocols import cansimple as cs
 from spinal.firmware_host.transports.can_transport import open_bus
 from spinal.policies import schedule
 from spinal.policies.bundle import unpack_bundle
+from spinal.tools.learn.backends import make_backend
 from spinal.tools.train import experiments, finger_rollout, pi2, run
-from spinal.tools.train.backends import make_backend
 from spinal.tools.train.rollout import RolloutTask
 
 KT_NM_PER_A = 0.0276

@@ -159,7 +159,7 @@ def test_a_start_on_the_target_learns_nothing_and_holds() -> None:
 def test_a_short_run_improves_the_return_on_the_emulators_memory() -> None:
     """The same on the V-C table measured on the plant (250 rest poses and probe pushes, ~10 s of CPU)."""
     from spinal.tools.identify import soft_memory
-    from spinal.tools.train.backends import make_backend
+    from spinal.tools.learn.backends import make_backend
 
     with make_backend("local") as backend:
         memory = soft_memory.collect(backend, "plant", seed=1)

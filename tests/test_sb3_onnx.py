@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 from sb3_export import train_and_export
 
-from spinal.device_sim.rigs.fes_elbow.envs import FesTask
 from spinal.policies.bundle import unpack_bundle
 from spinal.policies.kinds import build_policy
 from spinal.policies.onnx_policy import OnnxPolicy
+from spinal.tools.rigs.fes_elbow.envs import FesTask
 
 
 def test_sb3_policy_runs_through_our_executor() -> None:

@@ -14,7 +14,7 @@ from test_sarsa import synthetic_memory
 
 from spinal.tools.cli import main
 from spinal.tools.identify import soft_memory, soft_stiffness, soft_workspace
-from spinal.tools.train.backends import make_backend
+from spinal.tools.learn.backends import make_backend
 
 
 def test_grid_through_the_daemon_agrees_with_the_plant() -> None:

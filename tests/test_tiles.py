@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from spinal.tools.train.tiles import EMPTY, IndexTable, ScalarTileCoder, TileCoder, TileSpec
+from spinal.policies.tiles import EMPTY, IndexTable, ScalarTileCoder, TileCoder, TileSpec
 
 PAPER = TileSpec(lo=(0.36, 0.0, 0.0, 0.5), hi=(0.46, 360.0, 90.0, 3.7), tiles=(10, 10, 20, 35), tilings=4)
 UNIT = TileSpec(lo=(0.0, 0.0, 0.0, 0.0), hi=(10.0, 10.0, 20.0, 35.0), tiles=(10, 10, 20, 35), tilings=4)

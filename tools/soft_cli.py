@@ -32,7 +32,7 @@ def _common(p: argparse.ArgumentParser, out: Path = DEFAULT_OUT) -> None:
 
 
 def _backend(args: argparse.Namespace) -> Any:
-    from spinal.tools.train.backends import make_backend
+    from spinal.tools.learn.backends import make_backend
 
     return make_backend(args.backend, workers=args.workers, address=args.address)
 

@@ -28,8 +28,8 @@ import numpy as np
 from spinal.device_sim.episode import run_episode
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_memory import Memory
+from spinal.tools.learn.backends import Backend
 from spinal.tools.train import sarsa
-from spinal.tools.train.backends import Backend
 
 MAIN, PAIR = "main", "pair"
 BOTH, POSITION = "position+stiffness", "position only"

@@ -42,7 +42,7 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
     from spinal.tools.fes import store
     from spinal.tools.fes.tasks import task_by_name, tasks_for
     from spinal.tools.fes.train_policies import policy_jobs, train_policy
-    from spinal.tools.train.backends import make_backend
+    from spinal.tools.learn.backends import make_backend
     from spinal.tools.train.ppo import PPOConfig
 
     tasks = [task_by_name(t) for t in args.task] if args.task else tasks_for(subjects(args))

@@ -5,7 +5,7 @@ Each task is one job: the surrogate environment of its subject, started where th
 acquisition repetitions started (mean and spread of the relaxed angle), showing the policy the state
 one period old as the rig does, with the rig's brake at the target (the repetition ends there on the
 rig), and the paper's reward; our PPO at the papers' budget; the export. The jobs run on a rollout
-backend (`local`, `process` or `ray`: `spinal.tools.train.backends`), the same function everywhere, so
+backend (`local`, `process` or `ray`: `spinal.tools.learn.backends`), the same function everywhere, so
 the fourteen policies are the same files on any backend.
 """
 
@@ -17,12 +17,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from spinal.device_sim.rigs.fes_elbow.envs import FesTask, SurrogateVecEnv
 from spinal.tools.export.onnx_export import ppo_policy_file
 from spinal.tools.fes.acquire import OBSERVATION_DELAY
 from spinal.tools.fes.tasks import Task, task_by_name
+from spinal.tools.learn.backends import make_backend
+from spinal.tools.rigs.fes_elbow.envs import FesTask, SurrogateVecEnv
 from spinal.tools.sysid.surrogate import Surrogate
-from spinal.tools.train.backends import make_backend
 from spinal.tools.train.ppo import PPOConfig, train
 
 BRAKE_BAND_DEG = 2.0

@@ -31,7 +31,7 @@ from spinal.device_sim.episode import run_episode
 from spinal.policies.tile_q import spherical_state
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_stiffness import plant_for
-from spinal.tools.train.backends import Backend
+from spinal.tools.learn.backends import Backend
 
 CONFIG_SERVO_DEG: dict[str, tuple[float, float, float]] = {"I": (0.0, 50.0, 50.0), "II": (0.0, 0.0, 50.0)}
 LEVELS_BAR = np.round(np.arange(0.9, 1.7 + 1e-9, 0.2), 10)

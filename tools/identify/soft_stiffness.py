@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from spinal.device_sim.rigs.soft_arm.plant import SoftArmPlant
-from spinal.tools.train.backends import Backend
+from spinal.tools.learn.backends import Backend
 
 CONFIGS: tuple[str, ...] = ("I", "II", "III")
 RELEASES_DEG: tuple[float, ...] = (30.0, 50.0)

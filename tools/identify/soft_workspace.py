@@ -29,7 +29,7 @@ from spinal.device_sim.episode import run_episode
 from spinal.device_sim.rigs.soft_arm import workspace
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_stiffness import plant_for
-from spinal.tools.train.backends import Backend
+from spinal.tools.learn.backends import Backend
 
 SOURCES = ("daemon", "plant")
 PAPER_EXTENT_CM = (29.0, 27.6, 20.0)

@@ -20,6 +20,7 @@ import numpy as np
 from spinal.policies import dmp, schedule, synergy
 from spinal.tools.train import pi2, pi2_dmp
 from spinal.tools.train.finger_rollout import KNOB, KNOB_TERMINAL, SWITCH, RigTask
+from spinal.tools.train.identification import IDENTIFICATION, Identification
 from spinal.tools.train.names import FINGER_CONFIG, HAND_CONFIG, SYNERGY_RLS_DAMPING, TASK_NAMES
 
 PLAYBACK_GAIN_MA_PER_MM = 180.0  # the demonstration played back at one gain (the papers' initial policy)
@@ -120,21 +121,11 @@ def tendon_template(demo: np.ndarray, dt: float) -> dmp.DmpPayload:
     return dmp.DmpPayload(dmp.fit(demo, dt), pid)
 
 
-@dataclass(frozen=True)
-class Identification:
-    """How the synergy Jacobian's data are taken (Eq. 13): random activations held for `hold` ticks."""
-
-    ticks: int = 600
-    hold: int = 10
-    max_activation: float = 300.0  # mA at the activation synergy's peak tendon: 600 flexes past the window
-    seed: int = 0
-
-
 def synergy_template(
     demo: np.ndarray,
     dt: float,
     rig_task: RigTask,
-    ident: Identification = Identification(),
+    ident: Identification = IDENTIFICATION,
     rls_damping: float = SYNERGY_RLS_DAMPING,
     rls_horizon: int = SYNERGY_RLS_HORIZON,
     lookahead: int = SYNERGY_LOOKAHEAD,
@@ -183,7 +174,7 @@ def dmp_task(
     hand_config: Path = HAND_CONFIG,
     rls_damping: float = SYNERGY_RLS_DAMPING,
     subsample: int = 1,
-    ident: Identification = Identification(),
+    ident: Identification = IDENTIFICATION,
     **learner: Any,
 ) -> Setup:
     """Seed 001 task 1–4 in tendon or synergy space (`subsample` as for `variable_impedance`)."""

@@ -8,17 +8,13 @@ each tick, δx_t = x_{t+1} − x_t with x = S(L − L̄), is regressed on that t
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from spinal.device_sim.episode import run_episode
 from spinal.policies import synergy
 from spinal.policies.contract import Contract
 from spinal.tools.train.finger_rollout import RigTask, running_window, task_config
-
-if TYPE_CHECKING:
-    from spinal.tools.train.experiments import Identification
+from spinal.tools.train.identification import Identification
 
 
 class ActivationPlayer:

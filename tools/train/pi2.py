@@ -21,7 +21,7 @@ import numpy as np
 import scipy.signal
 
 from spinal.policies import schedule
-from spinal.tools.train.backends import Backend
+from spinal.tools.learn.backends import Backend
 from spinal.tools.train.rollout import (
     EVALUATE,
     EXPLORE,

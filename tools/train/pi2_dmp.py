@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from spinal.policies import dmp, synergy
-from spinal.tools.train.backends import Backend
+from spinal.tools.learn.backends import Backend
 from spinal.tools.train.pi2 import (
     TrainingResult,
     TrialProgress,

@@ -16,8 +16,8 @@ import numpy as np
 
 from spinal.policies import dmp, schedule, synergy
 from spinal.policies.bundle import atomic_write, pack_bundle
+from spinal.tools.learn.backends import make_backend
 from spinal.tools.train import finger_rollout, pi2, pi2_dmp
-from spinal.tools.train.backends import make_backend
 from spinal.tools.train.experiments import Setup
 from spinal.tools.train.pi2 import TrainingResult, TrialProgress
 

@@ -32,9 +32,9 @@ from spinal.firmware_host.rigs.soft_arm.spec import ACTIONS  # the rig's own set
 from spinal.policies import tile_q
 from spinal.policies.bundle import Manifest, pack_bundle
 from spinal.policies.contract import Contract, Signal
+from spinal.policies.tiles import IndexTable, TileCoder, TileSpec
 from spinal.tools.identify.soft_memory import TRACKER_ORIGIN_MM, Memory
 from spinal.tools.train.sarsa_reward import RewardMatrix, reward_matrix
-from spinal.tools.train.tiles import IndexTable, TileCoder, TileSpec
 
 ALGORITHM = "cooperative-sarsa-lambda-tile-coding"
 RIG = "soft_arm"

@@ -29,13 +29,13 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from spinal.device_sim.episode import run_episode
-from spinal.device_sim.rigs.fes_elbow.envs import _HIGH, _LOW, DT
 from spinal.firmware_host.config import DaemonConfig
 from spinal.firmware_host.policy_loader import LoadedPolicy, load_for_rig
 from spinal.policies.bundle import Manifest, pack_bundle
 from spinal.policies.contract import Contract
 from spinal.policies.fes_signals import ACTIONS, CHANNELS, OBSERVATIONS, RATE_HZ, RIG, channel_signals
 from spinal.policies.pulse_train import KIND, PulseTrainPayload, encode_payload
+from spinal.tools.rigs.fes_elbow.envs import _HIGH, _LOW, DT
 
 _END = None  # what the worker puts on the observation queue when the daemon's run is over
 

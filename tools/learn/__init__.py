@@ -1,0 +1,1 @@
+"""The learning layer: generic algorithms and where they run, named by no rig."""
