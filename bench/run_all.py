@@ -24,6 +24,7 @@ BENCHES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "loop_timing": ((), ("--seconds", "3")),
     "sensor_latency": ((), ("--quick",)),
     "lockstep_speed": ((), ("--quick",)),
+    "telemetry_shas": ((), ("--quick",)),
     "tendon_scaling": ((), ("--quick",)),
     "timestep_check": ((), ("--quick",)),
     "upload": ((), ("--uploads", "2", "--size", "100000")),
