@@ -21,11 +21,18 @@ from spinal.device_sim.rigs.soft_arm.model import (
     CHAMBERS,
     MODEL_PATH,
     TENDONS,
+    BuildSpread,
     ModuleGeometry,
     ModulePhysics,
     build_mjcf,
 )
-from spinal.device_sim.rigs.soft_arm.plant import STROKE_M, STROKE_S, SoftArmPlant, stiffness_n_per_cm
+from spinal.device_sim.rigs.soft_arm.plant import (
+    STROKE_M,
+    STROKE_S,
+    Build,
+    SoftArmPlant,
+    stiffness_n_per_cm,
+)
 
 GEO = ModuleGeometry()
 PHY = ModulePhysics()
@@ -66,8 +73,10 @@ def test_shipped_model_is_the_builders_output() -> None:
     assert MODEL_PATH.read_text() == build_mjcf()
 
 
-def test_geometry_is_the_papers(plant: SoftArmPlant) -> None:
-    m, d = plant.model, mujoco.MjData(plant.model)
+def test_geometry_is_the_papers() -> None:
+    """The design as shipped (a seed's build moves it by its tolerances: `test_a_seed_is_one_build`)."""
+    m = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)  # the unloaded, straight module
     assert [m.body(f"d{k}").pos[2] for k in range(1, 16)] == [pytest.approx(0.010)] * 15
     for name in TENDONS:
@@ -103,8 +112,9 @@ def test_chamber_pressure_is_pressure_times_area(plant: SoftArmPlant) -> None:
     area = math.pi * PHY.bore_radius_m**2
     for k in (1, 8, 15):
         ax, by = m.joint(f"d{k}_ax").dofadr[0], m.joint(f"d{k}_by").dofadr[0]
-        assert d.qfrc_actuator[ax] == pytest.approx(1e5 * area)  # force on the gap: p × A
-        assert d.qfrc_actuator[by] == pytest.approx(-0.030 * 1e5 * area)  # moment: p × A × lever
+        built = area * plant.build.chamber_area_factor[i]  # this build's bore
+        assert d.qfrc_actuator[ax] == pytest.approx(1e5 * built)  # force on the gap: p × A
+        assert d.qfrc_actuator[by] == pytest.approx(-0.030 * 1e5 * built)  # moment: p × A × lever
 
 
 def test_valve_and_servo_lags_are_first_order(plant: SoftArmPlant) -> None:
@@ -205,7 +215,41 @@ def run_script(seed: int) -> np.ndarray:
     plant.step(200)
     tip = plant.tip_position_mm().copy()
     x, f = plant.probe_curve("axial")
-    return np.concatenate([tip, plant.tendon_tension_n(), x, f, plant.pretension_offset_m])
+    return np.concatenate([tip, plant.tendon_tension_n(), x, f, plant.build.tendon_length_offset_m])
+
+
+def test_a_seed_is_one_build() -> None:
+    """Each emulator seed draws one module from the documented tolerances (BuildSpread), and the plant is
+    that module: its bores, lines, elastomer, ring holes and frictions, not the design's."""
+    design = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    builds = [Build.draw(seed) for seed in range(400)]
+    spread = BuildSpread()
+    bore = 2 * PHY.bore_radius_m
+    area_sd = np.std([b.chamber_area_factor for b in builds])
+    assert area_sd == pytest.approx(2 * spread.bore_diameter_sd_m / bore, rel=0.15)
+    assert np.std([b.tendon_length_offset_m for b in builds]) == pytest.approx(
+        spread.tendon_length_sd_m, rel=0.1
+    )
+    assert np.std([b.elastomer_factor for b in builds]) == pytest.approx(
+        spread.elastomer_modulus_sd, rel=0.15
+    )
+    assert np.std([b.ring_offset_m for b in builds]) == pytest.approx(spread.ring_position_sd_m, rel=0.05)
+    plant = SoftArmPlant(seed=3)
+    b = plant.build
+    assert b.summary() == Build.draw(3).summary() and b.summary() != Build.draw(4).summary()
+    m = plant.model
+    cell = plant._valve[1, 4]
+    assert m.actuator_gainprm[cell, 0] == pytest.approx(
+        design.actuator_gainprm[cell, 0] * b.chamber_area_factor[1]
+    )
+    hinge = m.joint("d7_bx").id
+    assert m.jnt_stiffness[hinge] == pytest.approx(design.jnt_stiffness[hinge] * b.elastomer_factor)
+    ring = m.site("d9_T2").id
+    assert m.site_pos[ring, :2] == pytest.approx(design.site_pos[ring, :2] + b.ring_offset_m[9, 1])
+    assert plant._mu == pytest.approx(PHY.plate_friction * b.plate_friction_factor)
+    assert m.actuator_biasprm[0, 1] == pytest.approx(
+        design.actuator_biasprm[0, 1] * b.line_stiffness_factor[0]
+    )
 
 
 def test_same_seed_same_results() -> None:

@@ -67,6 +67,22 @@ class ModulePhysics:
     timestep_s: float = 0.002
 
 
+@dataclass(frozen=True)
+class BuildSpread:
+    """Manufacturing tolerances of one module, as standard deviations (ours: the paper gives none but the
+    tilt of its Fig. 6). Each emulator seed is one build drawn from them: what a lab's second module is.
+    A tolerance written ±t is taken as 3σ. The lines' friction in their rings is not modelled: MuJoCo's
+    tendon friction also holds a slack line, so it would add to the probe's force after the lines slacken
+    (about 0.5 N/cm at 0.2 N of friction)."""
+
+    tendon_length_sd_m: float = 0.0003  # a line tied to length at 0° of winch: the tilt of Fig. 6
+    bore_diameter_sd_m: float = 0.00005  # each chamber's moulded 4.4 mm bore, ±0.15 mm: its p·A
+    elastomer_modulus_sd: float = 0.05  # silicone cure batch to batch: axial, bending, pressure stiffening
+    line_stiffness_sd: float = 0.05  # each line and its winch mount
+    ring_position_sd_m: float = 0.00005  # each laser-cut ring hole, ±0.15 mm in x and y: the tendons' path
+    plate_friction_sd: float = 0.05  # the sponge on the probe's plate (μ)
+
+
 def _fmt(*values: float) -> str:
     return " ".join(f"{0.0 if abs(v) < 1e-12 else v:.10g}" for v in values)
 
@@ -195,7 +211,7 @@ def build_mjcf(geo: ModuleGeometry = ModuleGeometry(), phy: ModulePhysics = Modu
         n=n, h=h * 1e3, length=n * h * 1e3, r=geo.radius_m * 1e3, k_ax=phy.axial_n_per_m,
         k_b=phy.bending_nm_per_rad, mm_deg=geo.release_m_per_deg * 1e3, f_max=phy.winch_max_n,
         reach_mm=phy.cell_reach_m * 1e3, beta=phy.pressure_bending_nm_per_rad_bar,
-    )
+    )  # fmt: skip
     lines = [
         header,
         '<mujoco model="soft_arm_distal_module">',

@@ -3,7 +3,8 @@
 Physics only: the Dynamixel bus devices (winch servos, valve controllers, tracker, probe) sit on top of
 this. Winch angles and chamber set pressures go in through first-order servo and valve lags; what comes
 out is the tip position (the tracker's reading), the tendon tensions and the probe's force. The physics
-and its constants are in model.py (and the generated models/soft_arm.xml).
+and its constants are in model.py (and the generated models/soft_arm.xml). A plant's seed is its build:
+the design's constants moved by manufacturing tolerances drawn from the seed (`Build`, `BuildSpread`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from spinal.device_sim.rigs.soft_arm.model import (
     CHAMBERS,
     MODEL_PATH,
     TENDONS,
+    BuildSpread,
     ModuleGeometry,
     ModulePhysics,
     build_mjcf,
@@ -28,7 +30,7 @@ GEOMETRY = ModuleGeometry()
 STROKE_M = 0.030  # the slider-crank: 3 cm in 2.2 s (seed 002, Fig. 5)
 STROKE_S = 2.2
 PROBE_DEPTH_M = 0.010  # stiffness is the force at 1 cm over 1 cm (seed 002 V-C)
-PRETENSION_SD_M = 0.0003  # build spread of the tendons' length at 0° (the tilt of seed 002 Fig. 6)
+SPREAD = BuildSpread()
 STRAIGHT_MM = 5.0  # a tip closer than this to the base axis counts as straight for the lateral probe
 AXES = ("axial", "lateral")
 
@@ -41,6 +43,43 @@ class SettleTolerance:
     act_deg: float = 0.05
     act_bar: float = 1e-4
     max_s: float = 3.0
+
+
+@dataclass(frozen=True)
+class Build:
+    """One module as built: the shipped design's constants times these factors, plus these offsets."""
+
+    tendon_length_offset_m: np.ndarray  # (3,) T1-T3 at 0° of winch, against the straight 150 mm
+    chamber_area_factor: np.ndarray  # (3,) P1-P3
+    elastomer_factor: float
+    line_stiffness_factor: np.ndarray  # (3,)
+    ring_offset_m: np.ndarray  # (segments + 1, 3, 2) each disc's T1-T3 ring hole, x and y
+    plate_friction_factor: float
+
+    @staticmethod
+    def draw(seed: int, spread: BuildSpread = SPREAD, segments: int = GEOMETRY.segments) -> Build:
+        """The build of an emulator seed: every factor drawn from the seed's own generator."""
+        rng = np.random.default_rng(seed)
+        bore = 2.0 * ModulePhysics().bore_radius_m
+        return Build(
+            tendon_length_offset_m=rng.normal(0.0, spread.tendon_length_sd_m, 3),
+            chamber_area_factor=(1.0 + rng.normal(0.0, spread.bore_diameter_sd_m, 3) / bore) ** 2,
+            elastomer_factor=float(1.0 + rng.normal(0.0, spread.elastomer_modulus_sd)),
+            line_stiffness_factor=1.0 + rng.normal(0.0, spread.line_stiffness_sd, 3),
+            ring_offset_m=rng.normal(0.0, spread.ring_position_sd_m, (segments + 1, 3, 2)),
+            plate_friction_factor=float(1.0 + rng.normal(0.0, spread.plate_friction_sd)),
+        )
+
+    def summary(self) -> dict[str, object]:
+        """The build's numbers for a report (mm, and factors on the design's constants)."""
+        return {
+            "tendon_length_offset_mm": np.round(self.tendon_length_offset_m * 1e3, 4).tolist(),
+            "chamber_area_factor": np.round(self.chamber_area_factor, 4).tolist(),
+            "elastomer_factor": round(self.elastomer_factor, 4),
+            "line_stiffness_factor": np.round(self.line_stiffness_factor, 4).tolist(),
+            "ring_offset_rms_mm": round(float(np.sqrt(np.mean(self.ring_offset_m**2))) * 1e3, 4),
+            "plate_friction_factor": round(self.plate_friction_factor, 4),
+        }
 
 
 class SoftArmPlant:
@@ -85,16 +124,36 @@ class SoftArmPlant:
             float(m.numeric(name).data[0]) for name in ("sponge_n_per_m", "grip_n_per_m", "plate_friction")
         )
         m.tendon_stiffness[self._probe_ten] = 0.0
-        # Seeded build spread: each tendon's length at 0° of winch differs a little from the straight 150 mm.
-        rng = np.random.default_rng(seed)
-        self.pretension_offset_m = rng.normal(0.0, PRETENSION_SD_M, 3)
-        m.actuator_biasprm[self._servo, 0] += m.actuator_biasprm[self._servo, 1] * -self.pretension_offset_m
+        self.build = Build.draw(seed)
+        self._apply(self.build)
         self.data = mujoco.MjData(m)
         self._steps = 0
         self._probe: _Probe | None = None
         self.tol = SettleTolerance()
         self._rest = self._settle_rest()
         self.reset()
+
+    def _apply(self, b: Build) -> None:
+        """Make the compiled design this build: scale its constants and move its ring holes."""
+        m, n = self.model, GEOMETRY.segments
+        servo = self._servo
+        kp = b.line_stiffness_factor
+        m.actuator_gainprm[servo, 0] *= kp
+        m.actuator_biasprm[servo, 0] *= kp
+        m.actuator_biasprm[servo, 1] *= kp
+        # A line longer at 0° by δ: the winch's rest length grows by δ (biasprm[0] = k·L0, biasprm[1] = −k).
+        m.actuator_biasprm[servo, 0] += m.actuator_biasprm[servo, 1] * -b.tendon_length_offset_m
+        for i in range(3):
+            cells = self._valve[i]
+            m.actuator_gainprm[cells, :2] *= b.chamber_area_factor[i]
+            m.actuator_forcerange[cells, 1] *= b.chamber_area_factor[i]
+        m.actuator_gainprm[self._stiffen.ravel(), 1] *= b.elastomer_factor
+        joints = [m.joint(f"d{k}_{a}").id for k in range(1, n + 1) for a in ("bx", "by", "ax")]
+        m.jnt_stiffness[joints] *= b.elastomer_factor
+        for k in range(n + 1):
+            for t, name in enumerate(TENDONS):
+                m.site_pos[m.site(f"d{k}_{name}").id, :2] += b.ring_offset_m[k, t]
+        self._mu *= b.plate_friction_factor
 
     # -- state -----------------------------------------------------------------------------------------
 
