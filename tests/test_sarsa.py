@@ -101,13 +101,37 @@ def test_make_task_takes_the_tile_ranges_from_the_memory() -> None:
     assert task.absorbing[200] and task.reward[200] == 0.0
 
 
-def test_a_short_run_improves_the_return() -> None:
-    cfg = sarsa.SarsaConfig(seed=3, episodes=40)
+def test_learning_improves_the_return_and_the_critics_learn_the_way() -> None:
+    cfg = sarsa.SarsaConfig(seed=3)
     result = sarsa.train(sarsa.make_task(MEMORY, START, target_of(237), cfg), cfg)
     assert result.returns[-10:].mean() > result.returns[:10].mean()
-    assert result.reached[-10:].all()
-    assert result.epsilon[-1] < result.epsilon[0]  # halved each time the goal was reached
+    assert result.epsilon[-1] < result.epsilon[0]  # halved each time the critics reached the goal
     assert result.greedy["solved"]
+    assert result.greedy["critics_alone"]["solved"]  # greedy Q from the start, without the plan
+
+
+@pytest.mark.parametrize("entry", [237, 116, 62, 200, 30])
+def test_plans_shorten_to_at_most_twice_the_shortest_path(entry: int) -> None:
+    """Each actor explores about the plan, so shorter ways are found, and ε halves only once the critics
+    themselves reach the goal as fast as the plan (halving at every goal the replayed plan reached drove
+    ε to 2·10⁻⁹¹ within the run, and plans up to 13 times the shortest path stayed as first found)."""
+    cfg = sarsa.SarsaConfig(seed=1)
+    task = sarsa.make_task(MEMORY, START, target_of(entry), cfg)
+    result = sarsa.train(task, cfg)
+    shortest = sarsa.shortest_path(task)
+    assert shortest is not None and 1 <= len(result.plan) <= 2 * shortest
+    assert result.greedy["critics_alone"]["solved"]
+    assert sarsa.learning_summary(result)["shortest_path"] == shortest
+
+
+def test_shortest_path_by_hand() -> None:
+    """A chamber moves one level per action, all at once, and the configuration switches with them: the
+    way from (I, 0, 0, 0) to (II, 2, 4, 1) takes max(2, 4, 1) = 4 joint actions."""
+    goal = MEMORY.index(1, (2, 4, 1))
+    task = sarsa.make_task(MEMORY, START, target_of(goal), sarsa.SarsaConfig())
+    near = np.flatnonzero(task.absorbing)
+    expected = min(max(MEMORY.entry(int(s))[1]) for s in near)
+    assert sarsa.shortest_path(task) == expected <= 4
 
 
 def test_same_seed_same_learning_other_seed_other() -> None:

@@ -12,10 +12,15 @@ Per step, for every agent at once (Eq. 3–5, γ = 1 over the finite horizon of 
     δ_i = r + Q_i(s', a'_i) − Q_i(s, a_i)        (Q_i(s', ·) = 0 when s' absorbs)
     e_i ← γλ e_i + 1[slots of s, a_i]             (accumulating traces)
     w_i ← w_i + α δ_i e_i
-Each actor is ε-greedy on its own Q, ε starts at 0.1 and halves each time the goal is reached. The
-weights start at 0, optimistic since every return is ≤ 0. Intermediate goals (IV-D): whenever a joint
-action lands in a region whose value beats every one met before, the joint actions that led there
-become the first ones taken from the next episode on, so the policy is learned in temporal order.
+Each actor is ε-greedy on its own Q, ε starts at 0.1 and halves each time the goal is reached by the
+learned joint policy: after an episode that reached it, the greedy critics alone are rolled out on the
+memory from the start, and ε halves when they reach the goal in no more joint actions than the plan
+(whose way they then become). Halving at every episode that reached the goal, where the replayed plan
+reaches it every time, drove ε to 2·10⁻⁹¹ and froze the first, long plans. The weights start at 0,
+optimistic since every return is ≤ 0. Intermediate goals (IV-D): whenever a joint action lands in a
+region whose value beats every one met before (or the goal by a shorter way), the joint actions that led
+there become the first ones taken from the next episode on, so the policy is learned in temporal order;
+on the plan each actor is ε-greedy about the plan's action, so shorter ways can still be found.
 300 episodes of at most 20 trials (steps) each. The greedy joint policy (plan, then argmax Q) is what
 `export_bundle` writes as a `tile_q` policy file.
 """
@@ -23,7 +28,9 @@ become the first ones taken from the next episode on, so the policy is learned i
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -40,6 +47,7 @@ ALGORITHM = "cooperative-sarsa-lambda-tile-coding"
 RIG = "soft_arm"
 AGENTS = ("P1", "P2", "P3", "tendon")
 COLUMNS = 3  # the most actions an agent has (the pneumatic agents' three)
+EPSILON_RULES = ("greedy goal", "any goal")
 
 
 @dataclass(frozen=True)
@@ -53,7 +61,9 @@ class SarsaConfig:
     trace_decay: float = 0.9  # λ
     gamma: float = 1.0  # finite horizon (IV-A)
     epsilon: float = 0.1
-    epsilon_factor_on_goal: float = 0.5  # "reduced by half every time the goal is reached"
+    epsilon_factor_on_goal: float = 0.5  # "reduced by half every time the goal is reached" ...
+    epsilon_halves_on: str = "greedy goal"  # ... by the greedy critics (ours); "any goal": every episode's
+    explore_on_plan: bool = True  # each actor ε-greedy about the plan's action (False: the plan replayed)
     tiles: tuple[int, ...] = (10, 10, 20, 35)  # R, φ, θ, S
     tilings: int = 4
     range_margin: float = 0.05  # tile ranges: the memory's span of each variable, widened by 5% a side
@@ -68,6 +78,10 @@ class SarsaConfig:
     # Execution on the rig at 50 Hz: settle on the start for 1.5 s, then decide at the paper's 2 Hz.
     settle_ticks: int = 75
     decision_ticks: int = 25
+
+    def __post_init__(self) -> None:
+        if self.epsilon_halves_on not in EPSILON_RULES:
+            raise ValueError(f"epsilon_halves_on = {self.epsilon_halves_on!r}: one of {EPSILON_RULES}")
 
 
 @dataclass(frozen=True)
@@ -181,6 +195,26 @@ def _next_state(memory: Memory, s: int, columns: np.ndarray, levels: int) -> int
     return memory.index(int(columns[3]), (int(moved[0]), int(moved[1]), int(moved[2])))
 
 
+def shortest_path(task: SarsaTask) -> int | None:
+    """The fewest joint actions from the start to an absorbing entry on the memory (breadth-first over
+    its 250 entries and 54 joint actions), the yardstick for a plan's length; None if none is reachable."""
+    memory, levels = task.memory, task.memory.levels_bar.size
+    columns = (range(COLUMNS),) * 3 + (range(len(memory.configs)),)
+    joints = [np.array(c) for c in itertools.product(*columns)]
+    depth = {task.start: 0}
+    frontier = deque([task.start])
+    while frontier:
+        s = frontier.popleft()
+        if task.absorbing[s]:
+            return depth[s]
+        for a in joints:
+            s2 = _next_state(memory, s, a, levels)
+            if s2 not in depth:
+                depth[s2] = depth[s] + 1
+                frontier.append(s2)
+    return None
+
+
 def train(task: SarsaTask, cfg: SarsaConfig) -> SarsaResult:
     """The whole schedule on one target; the same config and task give the same result. A start that
     already absorbs has nothing to learn: no episode runs, and the policy holds the start."""
@@ -201,12 +235,26 @@ def train(task: SarsaTask, cfg: SarsaConfig) -> SarsaResult:
             slot_of[s] = table.insert(keys[s])
         return slot_of[s]
 
-    def choose(q: np.ndarray, epsilon: float) -> np.ndarray:
+    def choose(q: np.ndarray, epsilon: float, planned: np.ndarray | None = None) -> np.ndarray:
+        """ε-greedy per actor; on the plan, the plan's action is the one each actor exploits."""
+        if planned is not None and not cfg.explore_on_plan:
+            return planned
         noisy = q + rng.random(q.shape) * 1e-9  # ties broken at random (all start equal)
-        greedy = np.argmax(noisy, axis=1)
+        greedy = np.argmax(noisy, axis=1) if planned is None else planned
         explore = rng.random(len(AGENTS)) < epsilon
         random_col = (rng.random(len(AGENTS)) * agents.count).astype(np.int64)
         return np.where(explore, random_col, greedy)
+
+    def greedy_way() -> list[np.ndarray] | None:
+        """The critics' own way from the start to the goal on the memory (the executor's first maxima)."""
+        s, way = task.start, []
+        for _ in range(cfg.trials):
+            a = np.argmax(agents.q(slots(s)), axis=1)
+            way.append(a)
+            s = _next_state(memory, s, a, levels)
+            if task.absorbing[s]:
+                return way
+        return None
 
     eps = cfg.epsilon
     plan: list[np.ndarray] = []
@@ -225,7 +273,7 @@ def train(task: SarsaTask, cfg: SarsaConfig) -> SarsaResult:
         visited = [s]
         slots_s = slots(s)
         q_s = agents.q(slots_s)
-        a = episode_plan[0] if episode_plan else choose(q_s, eps)
+        a = choose(q_s, eps, episode_plan[0] if episode_plan else None)
         lookups += 1
         total = 0.0
         for k in range(cfg.trials):
@@ -243,19 +291,26 @@ def train(task: SarsaTask, cfg: SarsaConfig) -> SarsaResult:
                 delta = r - q_s[rows, a]
                 agents.update(slots_s, a, delta, cfg)
                 reached[ep] = True
-                eps *= cfg.epsilon_factor_on_goal
+                if cfg.epsilon_halves_on == "any goal":
+                    eps *= cfg.epsilon_factor_on_goal
                 if first_goal is None:
                     first_goal = (ep, time.perf_counter() - t_wall)
                 break
             slots_2 = slots(s2)
             q_2 = agents.q(slots_2)
             lookups += 1
-            a2 = episode_plan[k + 1] if k + 1 < len(episode_plan) else choose(q_2, eps)
+            a2 = choose(q_2, eps, episode_plan[k + 1] if k + 1 < len(episode_plan) else None)
             delta = r + cfg.gamma * q_2[rows, a2] - q_s[rows, a]
             agents.update(slots_s, a, delta, cfg)
             s, a, slots_s = s2, a2, slots_2
             q_s = agents.q(slots_s)
         returns[ep], steps[ep] = total, len(taken)
+        if reached[ep] and cfg.epsilon_halves_on == "greedy goal":
+            way = greedy_way()
+            if way is not None and (not plan or len(way) <= len(plan) or not cfg.intermediate_goals):
+                eps *= cfg.epsilon_factor_on_goal  # the critics reach the goal as fast as any way found
+                if cfg.intermediate_goals:
+                    plan = way  # a joint policy that reached the goal by a way no longer (IV-D)
     result = SarsaResult(
         cfg,
         task,
@@ -398,6 +453,7 @@ def learning_summary(result: SarsaResult) -> dict:
         "first_goal_wall_s": None if result.first_goal_wall_s is None else round(result.first_goal_wall_s, 3),
         "final_epsilon": float(result.epsilon[-1]),
         "plan_length": len(result.plan),
+        "shortest_path": shortest_path(result.task),
         "tiles_in_table": int(result.table.count),
         "q_evaluations": result.lookups,
         "wall_s": round(result.wall_s, 3),
