@@ -97,7 +97,8 @@ def cmd_identify_soft(args: argparse.Namespace) -> int:
                 memory = soft_memory.collect(backend, args.source, args.config, args.seed, bar.advance)
             finally:
                 bar.close()
-            memory.save(out / "memory.json")
+            check = soft_memory.plant_check(memory, backend) if args.source == "daemon" else None
+            memory.save(out / "memory.json", check)
             written.append(out / "memory.json")
         if "stiffness" in parts:
             seed = args.seed if args.seed is not None else _config_seed(args.config)
@@ -352,12 +353,17 @@ def cmd_evaluate_soft(args: argparse.Namespace) -> int:
     from spinal.tools.evaluate import soft_plots
     from spinal.tools.train import sarsa
 
+    if args.from_dir is not None:
+        return _soft_page(args)
     learning = replace(sarsa.SarsaConfig(), seed=args.seed, episodes=args.episodes, trials=args.trials)
     settings = evaluation.EvalSettings(
         targets=args.targets,
         repeats=args.repeats,
         pairs=args.pairs,
         position_only=not args.no_position_only,
+        other_builds=tuple(args.other_builds),
+        critics_alone=not args.no_critics_alone,
+        literal=not args.no_literal,
         learning=learning,
     )
     with _backend(args) as backend:
@@ -369,7 +375,10 @@ def cmd_evaluate_soft(args: argparse.Namespace) -> int:
         finally:
             bar.close()
     out: Path = args.out
-    written = [evaluation.save(report, out), *soft_plots.figure9(report, memory, out)]
+    record = evaluation.record(report)
+    written = [evaluation.save(report, out), *soft_plots.figure9(record["runs"], memory, out)]
+    if args.record is not None:
+        written.append(_write_json(Path(args.record), record))
     for path in written:
         print(f"wrote {path}")
     for row in report["table"]:
@@ -398,8 +407,54 @@ def add_evaluate_soft(sub: Any) -> None:
     p.add_argument("--episodes", type=int, default=300, help="learning episodes per run")
     p.add_argument("--trials", type=int, default=20, help="steps per episode (and the executor's decisions)")
     p.add_argument("--no-position-only", action="store_true", help="skip the position-only variant")
+    p.add_argument(
+        "--other-builds",
+        type=_seeds,
+        default=(),
+        metavar="S,S",
+        help="emulator seeds (other builds of the module) every policy also runs on",
+    )
+    p.add_argument("--no-critics-alone", action="store_true", help="skip the critics without the plan")
+    p.add_argument("--no-literal", action="store_true", help="skip the paper's literal schedule")
+    p.add_argument(
+        "--record", default=None, metavar="JSON", help="also write the run's record (the page's data)"
+    )
+    p.add_argument(
+        "--from",
+        dest="from_dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write the results page and its figures from the records in DIR instead of running",
+    )
+    p.add_argument("--page", type=Path, default=Path("docs/results-soft.md"), help="with --from: the page")
+    p.add_argument("--img", type=Path, default=Path("docs/img"), help="with --from: the figures' folder")
+    p.add_argument("--no-figures", action="store_true", help="with --from: the page only")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_evaluate_soft)
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: emulator seeds, e.g. 2,3") from None
+
+
+def _soft_page(args: argparse.Namespace) -> int:
+    from spinal.tools.evaluate import soft_page
+
+    try:
+        data = soft_page.load(args.from_dir)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"spinal evaluate soft --from {args.from_dir}: {exc}", file=sys.stderr)
+        return 2
+    written = [soft_page.write_page(data, args.page)]
+    if not args.no_figures:
+        written += soft_page.write_figures(data, args.img)
+    for path in written:
+        print(f"wrote {path}")
+    return 0
 
 
 def add_soft_parsers(sub: Any) -> None:

@@ -12,11 +12,17 @@ the target (stiffness error), and the time to a solution (learning: wall time of
 first episode that reached the goal; rig: from the executor's first decision on the settled start to
 the decision at which it found the state absorbing and held). The
 position-only variant (V-F, Fig. 9c/d) relearns the main targets with only position absorbing.
+
+Beyond the paper: each position-and-stiffness policy also runs on emulator builds the memory was not
+measured on (other seeds: a lab's second module), the critics alone (the policy file without its plan)
+run on the memory's own build, and the paper's literal schedule (ε halved at every episode that reached
+the goal, the plan replayed exactly) is learned on the memory beside ours, to show what it did.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -26,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from spinal.device_sim.episode import run_episode
+from spinal.device_sim.rigs.soft_arm.plant import SPREAD, Build
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_memory import Memory
 from spinal.tools.train import sarsa
@@ -46,6 +53,9 @@ class EvalSettings:
     pairs: int = 10
     pair_seed: int = 2
     position_only: bool = True
+    other_builds: tuple[int, ...] = ()  # emulator seeds the memory was not measured on
+    critics_alone: bool = True  # also run each policy without its plan on the memory's own build
+    literal: bool = True  # also learn with the paper's literal ε schedule and a replayed plan (memory only)
     learning: sarsa.SarsaConfig = field(default_factory=sarsa.SarsaConfig)
 
 
@@ -112,25 +122,63 @@ def _target(memory: Memory, entry: int) -> sarsa.Target:
     )
 
 
+LITERAL = {"epsilon_halves_on": "any goal", "explore_on_plan": False}  # seed 002 V-E read word for word
+
+
 @dataclass(frozen=True)
 class CaseTask:
     case: Case
     memory: Memory
     config_path: str
     seed: int  # the emulator's: the same rig the memory was collected on
+    other_builds: tuple[int, ...] = ()
+    critics_alone: bool = True
+    literal: bool = True
 
 
 def run_case(task: CaseTask) -> dict[str, Any]:
-    """Learn on the memory, export the policy file, run it on the rig through the daemon (a worker's task)."""
+    """Learn on the memory, export the policy file, run it on the rig through the daemon (a worker's task);
+    a position-and-stiffness policy also runs on the other builds and without its plan."""
     case, memory = task.case, task.memory
     cpu = time.process_time()
     target = _target(memory, case.target)
-    learned = sarsa.train(sarsa.make_task(memory, case.start, target, case.learning), case.learning)
-    bundle = sarsa.export_bundle(learned, name=f"soft-{case.name}-{case.variant.split()[0]}")
     lc = case.learning
+    learning_task = sarsa.make_task(memory, case.start, target, lc)
+    learned = sarsa.train(learning_task, lc)
+    name = f"soft-{case.name}-{case.variant.split()[0]}"
+    bundle = sarsa.export_bundle(learned, name=name)
+    out: dict[str, Any] = {
+        "case": {**asdict(case), "learning": None, "seed": lc.seed},
+        "start_entry": case.start,
+        "target_entry": case.target,
+        "target": {"tip_mm": list(target.tip_mm), "stiffness_n_per_cm": target.stiffness_n_per_cm},
+        "learning": sarsa.learning_summary(learned),
+        "returns": learned.returns.tolist(),
+        "rig": on_rig(bundle, target, lc, task.config_path, task.seed),
+        "policy_bytes": len(bundle),
+    }
+    if case.variant == BOTH:
+        if task.critics_alone:
+            alone = sarsa.export_bundle(learned, name=f"{name}-critics", use_plan=False)
+            out["critics_alone_rig"] = on_rig(alone, target, lc, task.config_path, task.seed)
+        out["other_builds"] = {
+            str(b): on_rig(bundle, target, lc, task.config_path, b) for b in task.other_builds
+        }
+        if task.literal:
+            literal = replace(lc, **LITERAL)
+            out["literal"] = sarsa.learning_summary(sarsa.train(learning_task, literal))
+    out["cpu_s"] = round(time.process_time() - cpu, 2)
+    return out
+
+
+def on_rig(
+    bundle: bytes, target: sarsa.Target, lc: sarsa.SarsaConfig, config_path: str, seed: int
+) -> dict[str, Any]:
+    """One policy file on the emulated rig of `seed` through the daemon, then the probe's push: how close
+    the tip and the stiffness came, and when the executor found the state absorbing."""
     push_s = (lc.settle_ticks + lc.trials * lc.decision_ticks) / soft_rig.RATE_HZ + PUSH_MARGIN_S
     cfg = soft_rig.rig_config(
-        task.config_path,
+        config_path,
         probe={"push_at_s": push_s, "axis": "axial", "depth_mm": 10.0},
         task={
             "target_x_mm": target.tip_mm[0],
@@ -141,7 +189,7 @@ def run_case(task: CaseTask) -> dict[str, Any]:
             "stiffness_tolerance_n_per_cm": lc.stiffness_edges_n_per_cm[0],
         },
     )
-    episode = run_episode(cfg, soft_rig.ARMING_MARGIN_S + push_s + PUSH_S, seed=task.seed, policy=bundle)
+    episode = run_episode(cfg, soft_rig.ARMING_MARGIN_S + push_s + PUSH_S, seed=seed, policy=bundle)
     metrics = episode.metrics()
     rows = soft_rig.running(episode)
     requested = rows["requested"]
@@ -157,27 +205,19 @@ def run_case(task: CaseTask) -> dict[str, Any]:
     tips = soft_rig.observed(episode, rows, soft_rig.TIP)
     decisions = tips[lc.settle_ticks :: lc.decision_ticks][: lc.trials + 1]
     return {
-        "case": {**asdict(case), "learning": None},
-        "start_entry": case.start,
-        "target_entry": case.target,
-        "target": {"tip_mm": list(target.tip_mm), "stiffness_n_per_cm": target.stiffness_n_per_cm},
-        "learning": sarsa.learning_summary(learned),
-        "returns": learned.returns.tolist(),
-        "rig": {
-            "tip_mm": metrics.get("tip_at_push_mm"),
-            "stiffness_n_per_cm": metrics.get("stiffness_n_per_cm"),
-            "reach_error_mm": pos_err,
-            "stiffness_error_n_per_cm": stiff_err,
-            "position_reached": bool(pos_ok),
-            "stiffness_reached": bool(stiff_ok),
-            "solved": bool(solved),
-            "time_to_solution_s": (confirmed - lc.settle_ticks) / soft_rig.RATE_HZ if solved else None,
-            "first_within_tolerance_s": metrics.get("time_to_target_s"),
-            "final_state": episode.rig_summary()["final_state"],
-            "tip_at_decisions_mm": np.round(decisions, 3).tolist(),
-        },
-        "policy_bytes": len(bundle),
-        "cpu_s": round(time.process_time() - cpu, 2),
+        "emulator_seed": seed,
+        "tip_mm": metrics.get("tip_at_push_mm"),
+        "stiffness_n_per_cm": metrics.get("stiffness_n_per_cm"),
+        "reach_error_mm": pos_err,
+        "stiffness_error_n_per_cm": stiff_err,
+        "position_reached": bool(pos_ok),
+        "stiffness_reached": bool(stiff_ok),
+        "solved": bool(solved),
+        "time_to_solution_s": (confirmed - lc.settle_ticks) / soft_rig.RATE_HZ if solved else None,
+        "first_within_tolerance_s": metrics.get("time_to_target_s"),
+        "final_state": episode.rig_summary()["final_state"],
+        "moves": int(changed.size),
+        "tip_at_decisions_mm": np.round(decisions, 3).tolist(),
     }
 
 
@@ -190,8 +230,13 @@ def evaluate(
 ) -> dict[str, Any]:
     """Every case on the backend; the results and the table of means."""
     path = str(Path(config_path).resolve())
-    todo = [CaseTask(c, memory, path, memory.seed) for c in cases(memory, settings)]
+    others = tuple(b for b in settings.other_builds if b != memory.seed)
+    todo = [
+        CaseTask(c, memory, path, memory.seed, others, settings.critics_alone, settings.literal)
+        for c in cases(memory, settings)
+    ]
     wall = time.perf_counter()
+    load = os.getloadavg()
     results: list[dict[str, Any]] = []
     batch = max(1, backend.workers)
     for i in range(0, len(todo), batch):
@@ -203,12 +248,72 @@ def evaluate(
         "what": "seed 002 V-F evaluation on the emulated soft arm through the daemon (lockstep)",
         "memory": {"source": memory.source, "seed": memory.seed, "sha256": memory.digest()},
         "settings": {**asdict(settings), "learning": asdict(settings.learning)},
+        "spread": asdict(SPREAD),
+        "builds": {str(b): Build.draw(b).summary() for b in (memory.seed, *others)},
         "table": table(results),
         "results": results,
         "wall_s": round(time.perf_counter() - wall, 1),
+        "cpu_s": round(sum(r["cpu_s"] for r in results), 1),
+        "load_average": [round(load[0], 1), round(os.getloadavg()[0], 1)],
         "backend": backend.name,
         "workers": backend.workers,
     }
+
+
+RIG_KEYS = (
+    "emulator_seed", "tip_mm", "stiffness_n_per_cm", "reach_error_mm", "stiffness_error_n_per_cm",
+    "position_reached", "stiffness_reached", "solved", "time_to_solution_s", "moves", "final_state",
+)  # fmt: skip
+
+
+def _learned(summary: dict[str, Any]) -> dict[str, Any]:
+    g = summary["greedy_on_memory"]
+    keep = ("plan_length", "shortest_path", "first_goal_episode", "goal_reached_episodes", "final_epsilon")
+    return {
+        **{k: summary[k] for k in keep},
+        "wall_s": summary["wall_s"],
+        "cpu_s": summary["cpu_s"],
+        "on_memory_solved": g["solved"],
+        "critics_alone_on_memory_solved": g["critics_alone"]["solved"],
+        "critics_alone_on_memory_decisions": g["critics_alone"]["decisions"],
+    }
+
+
+def record(report: dict[str, Any]) -> dict[str, Any]:
+    """What the results page is made from: the protocol and, per run, how learning went and what each
+    rig episode reached; not the episodes' telemetry, the tips at each decision or the greedy paths."""
+    runs = []
+    for r in report["results"]:
+        c = r["case"]
+        run: dict[str, Any] = {
+            **{k: c[k] for k in ("name", "group", "variant", "config", "start", "target", "repeat", "seed")},
+            "target_tip_mm": [round(v, 4) for v in r["target"]["tip_mm"]],
+            "target_stiffness_n_per_cm": round(r["target"]["stiffness_n_per_cm"], 4),
+            "learning": _learned(r["learning"]),
+            "rig": {k: r["rig"][k] for k in RIG_KEYS},
+        }
+        if "critics_alone_rig" in r:
+            run["critics_alone_rig"] = {k: r["critics_alone_rig"][k] for k in RIG_KEYS}
+        if "other_builds" in r:
+            run["other_builds"] = {b: {k: x[k] for k in RIG_KEYS} for b, x in r["other_builds"].items()}
+        if "literal" in r:
+            run["literal"] = _learned(r["literal"])
+        if c["group"] == MAIN and c["variant"] == BOTH:
+            run["returns"] = [round(v) for v in r["returns"]]
+        runs.append(run)
+    keep = (
+        "what",
+        "memory",
+        "settings",
+        "spread",
+        "builds",
+        "wall_s",
+        "cpu_s",
+        "load_average",
+        "backend",
+        "workers",
+    )
+    return {**{k: report[k] for k in keep}, "runs": runs}
 
 
 def table(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -236,6 +341,15 @@ def table(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "rig_time_to_solution_s": mean([x["time_to_solution_s"] for x in rig]),
                 "learning_wall_s": mean([r["learning"]["wall_s"] for r in mine]),
                 "first_goal_episode": mean([r["learning"]["first_goal_episode"] for r in mine]),
+                "plan_length": mean([r["learning"]["plan_length"] for r in mine]),
+                "shortest_path": mean([r["learning"]["shortest_path"] for r in mine]),
+                "critics_alone_solved": sum(
+                    r["critics_alone_rig"]["solved"] for r in mine if "critics_alone_rig" in r
+                ),
+                "other_builds_runs": sum(len(r.get("other_builds", {})) for r in mine),
+                "other_builds_solved": sum(
+                    x["solved"] for r in mine for x in r.get("other_builds", {}).values()
+                ),
             }
         )
     return rows

@@ -99,7 +99,7 @@ class Memory:
             h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
         return h.hexdigest()
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self, check: dict[str, Any] | None = None) -> dict[str, Any]:
         entries = []
         for s in range(self.size):
             servo, bar = self.actuation(s)
@@ -120,11 +120,13 @@ class Memory:
             "levels_bar": self.levels_bar.tolist(),
             "tracker_origin_mm": TRACKER_ORIGIN_MM.tolist(),
             "sha256": self.digest(),
+            **({"plant_check": check} if check is not None else {}),
             "entries": entries,
         }
 
-    def save(self, path: Path) -> None:
-        path.write_text(json.dumps(self.as_dict(), indent=1) + "\n")
+    def save(self, path: Path, check: dict[str, Any] | None = None) -> None:
+        """The table as JSON; `check` (see `plant_check`) is kept beside it."""
+        path.write_text(json.dumps(self.as_dict(check), indent=1) + "\n")
 
     @staticmethod
     def load(path: Path) -> Memory:
@@ -228,3 +230,18 @@ def collect(
         if progress is not None:
             progress(len(part))
     return build_memory(results, seed, source)
+
+
+def plant_check(memory: Memory, backend: Backend) -> dict[str, Any]:
+    """The same entries on the plant of the memory's build (rest poses, lags skipped, the plant's probe):
+    how far the daemon's readings (tracker noise, counts, the lags' path) lie from the module's own."""
+    plant = collect(backend, "plant", seed=memory.seed)
+    tip = np.linalg.norm(memory.flat_tip() - plant.flat_tip(), axis=1)
+    stiff = np.abs(memory.flat_stiffness() - plant.flat_stiffness())
+    return {
+        "tip_mm": {"median": round(float(np.median(tip)), 4), "max": round(float(tip.max()), 4)},
+        "stiffness_n_per_cm": {
+            "median": round(float(np.median(stiff)), 4),
+            "max": round(float(stiff.max()), 4),
+        },
+    }

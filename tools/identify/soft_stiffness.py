@@ -75,6 +75,13 @@ class Curve:
         }
 
 
+    @staticmethod
+    def from_dict(doc: dict[str, Any]) -> Curve:
+        """A curve read back from `as_dict` (thinned as it was written)."""
+        fields = {k: doc[k] for k in ("seed", "config", "release_deg", "bar", "axis", "depth_mm")}
+        return Curve(CurveTask(**fields), np.array(doc["displacement_mm"]), np.array(doc["force_n"]))
+
+
 @lru_cache(maxsize=2)
 def plant_for(seed: int) -> SoftArmPlant:
     """One plant per seed per process (workers measure many entries on it, each from reset)."""

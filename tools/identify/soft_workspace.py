@@ -116,6 +116,9 @@ def run_stretch(task: Stretch) -> StretchResult:
     return StretchResult(tips, time.process_time() - cpu, simulated)
 
 
+CLOUD_EVERY = 8  # the saved summary's thinned cloud: 5,832 of the 46,656 points, start first
+
+
 @dataclass
 class Workspace:
     """The point cloud and how it was collected."""
@@ -158,10 +161,13 @@ class Workspace:
         }
 
     def save(self, out: Path) -> tuple[Path, Path]:
-        """`workspace.json` (summary) and `workspace.csv` (every point) in `out`."""
+        """`workspace.json` (summary, and every CLOUD_EVERY-th point of the walk for a figure) and
+        `workspace.csv` (every point) in `out`."""
         out.mkdir(parents=True, exist_ok=True)
         js, csv = out / "workspace.json", out / "workspace.csv"
-        js.write_text(json.dumps(self.summary(), indent=1) + "\n")
+        cloud = np.round(self.tip_mm[::CLOUD_EVERY], 2).tolist()
+        doc = {**self.summary(), "cloud_every": CLOUD_EVERY, "cloud_mm": cloud}
+        js.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
         table = np.column_stack([self.servo_deg, self.pressure_bar, self.tip_mm])
         header = "T1_deg,T2_deg,T3_deg,P1_bar,P2_bar,P3_bar,x_mm,y_mm,z_mm"
         np.savetxt(csv, table, delimiter=",", header=header, comments="", fmt="%.4f")

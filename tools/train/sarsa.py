@@ -27,7 +27,6 @@ on the plan each actor is ε-greedy about the plan's action, so shorter ways can
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import time
 from collections import deque
@@ -335,8 +334,8 @@ def train(task: SarsaTask, cfg: SarsaConfig) -> SarsaResult:
 # --- The exported joint policy ----------------------------------------------------------------------
 
 
-def payload(result: SarsaResult) -> tile_q.TileQPayload:
-    """The greedy joint policy as the executor's payload."""
+def payload(result: SarsaResult, use_plan: bool = True) -> tile_q.TileQPayload:
+    """The greedy joint policy as the executor's payload; without the plan, the critics alone decide."""
     cfg, task, memory = result.config, result.task, result.task.memory
     switching = memory.switching_servo
     values = np.zeros((len(AGENTS), COLUMNS))
@@ -367,7 +366,7 @@ def payload(result: SarsaResult) -> tile_q.TileQPayload:
         target=np.array([*task.target.tip_mm, task.target.stiffness_n_per_cm]),
         tolerance=np.array([cfg.position_edges_mm[0], cfg.stiffness_edges_n_per_cm[0]]),
         position_only=cfg.position_only,
-        plan=result.plan.copy(),
+        plan=result.plan.copy() if use_plan else np.zeros((0, len(AGENTS)), dtype=np.int64),
         settle_ticks=cfg.settle_ticks,
         decision_ticks=cfg.decision_ticks,
         max_decisions=cfg.trials,
@@ -378,8 +377,11 @@ def contract_signals() -> tuple[tuple[Signal, ...], tuple[Signal, ...]]:
     return tuple(Signal(n, u) for n, u in tile_q.OBSERVATIONS), tuple(Signal(n, u) for n, u in ACTIONS)
 
 
-def export_bundle(result: SarsaResult, name: str = "soft-sarsa", version: str = "1") -> bytes:
-    """The policy file: manifest with contract and provenance (this config verbatim), payload, hash."""
+def export_bundle(
+    result: SarsaResult, name: str = "soft-sarsa", version: str = "1", use_plan: bool = True
+) -> bytes:
+    """The policy file: manifest with contract and provenance (this config verbatim), payload, hash;
+    `use_plan=False` leaves the plan out (the critics alone, to see what they learned)."""
     observations, actions = contract_signals()
     task = result.task
     provenance = {
@@ -392,6 +394,7 @@ def export_bundle(result: SarsaResult, name: str = "soft-sarsa", version: str = 
         "target": {"tip_mm": list(task.target.tip_mm), "stiffness_n_per_cm": task.target.stiffness_n_per_cm},
         "reward_matrix": task.matrix.values.tolist(),
         "learning": learning_summary(result),
+        "plan_in_policy": use_plan,
     }
     manifest = Manifest(
         name=name,
@@ -403,16 +406,14 @@ def export_bundle(result: SarsaResult, name: str = "soft-sarsa", version: str = 
         actions=actions,
         provenance=provenance,
     )
-    return pack_bundle(manifest, tile_q.encode_payload(payload(result)))
+    return pack_bundle(manifest, tile_q.encode_payload(payload(result, use_plan)))
 
 
 def rollout_on_memory(result: SarsaResult, use_plan: bool = True) -> dict:
     """The exported executor itself on the memory (a synthetic roll-out): tips from the table after
     each decision, as if the arm settled exactly where the memory says. Without the plan, the critics
     alone decide from the start (how much of the policy the Q tables carry)."""
-    p = payload(result)
-    if not use_plan:
-        p = dataclasses.replace(p, plan=np.zeros((0, len(AGENTS)), dtype=np.int64))
+    p = payload(result, use_plan)
     observations, actions = contract_signals()
     policy = tile_q.TileQPolicy(Contract(RIG, 50.0, observations, actions), p)
     memory = result.task.memory
