@@ -152,6 +152,7 @@ class Workspace:
             "min_mm": np.round(self.tip_mm.min(axis=0), 2).tolist(),
             "max_mm": np.round(self.tip_mm.max(axis=0), 2).tolist(),
             "start_tip_mm": np.round(self.tip_mm[0], 2).tolist(),
+            "max_offset_mm": round(float(np.hypot(self.tip_mm[:, 0], self.tip_mm[:, 1]).max()), 2),
             "backend": self.backend,
             "workers": self.workers,
             "wall_s": round(self.wall_s, 1),
