@@ -446,12 +446,15 @@ def _soft_page(args: argparse.Namespace) -> int:
 
     try:
         data = soft_page.load(args.from_dir)
-    except (OSError, ValueError, KeyError) as exc:
+        written = [soft_page.write_page(data, args.page)]
+        if not args.no_figures:
+            written += soft_page.write_figures(data, args.img)
+    except (OSError, ValueError) as exc:
         print(f"spinal evaluate soft --from {args.from_dir}: {exc}", file=sys.stderr)
         return 2
-    written = [soft_page.write_page(data, args.page)]
-    if not args.no_figures:
-        written += soft_page.write_figures(data, args.img)
+    except KeyError as exc:
+        print(f"spinal evaluate soft --from {args.from_dir}: a record lacks {exc}", file=sys.stderr)
+        return 2
     for path in written:
         print(f"wrote {path}")
     return 0

@@ -122,6 +122,7 @@ def _target(memory: Memory, entry: int) -> sarsa.Target:
     )
 
 
+NOISY_ROLLOUTS = 20  # the critics alone on the memory with the rig's tracker noise on every reading
 LITERAL = {"epsilon_halves_on": "any goal", "explore_on_plan": False}  # seed 002 V-E read word for word
 
 
@@ -158,6 +159,14 @@ def run_case(task: CaseTask) -> dict[str, Any]:
         "policy_bytes": len(bundle),
     }
     if case.variant == BOTH:
+        noise = float(soft_rig.rig_config(task.config_path).rig().emulator["tracker_noise_mm"])
+        rng = np.random.default_rng(lc.seed)
+        noisy = [sarsa.rollout_on_memory(learned, False, noise, rng)["solved"] for _ in range(NOISY_ROLLOUTS)]
+        out["learning"]["critics_alone_noisy"] = {
+            "noise_mm": noise,
+            "rollouts": len(noisy),
+            "solved": sum(noisy),
+        }
         if task.critics_alone:
             alone = sarsa.export_bundle(learned, name=f"{name}-critics", use_plan=False)
             out["critics_alone_rig"] = on_rig(alone, target, lc, task.config_path, task.seed)
@@ -276,6 +285,11 @@ def _learned(summary: dict[str, Any]) -> dict[str, Any]:
         "on_memory_solved": g["solved"],
         "critics_alone_on_memory_solved": g["critics_alone"]["solved"],
         "critics_alone_on_memory_decisions": g["critics_alone"]["decisions"],
+        **(
+            {"critics_alone_noisy": summary["critics_alone_noisy"]}
+            if "critics_alone_noisy" in summary
+            else {}
+        ),
     }
 
 

@@ -409,10 +409,14 @@ def export_bundle(
     return pack_bundle(manifest, tile_q.encode_payload(payload(result, use_plan)))
 
 
-def rollout_on_memory(result: SarsaResult, use_plan: bool = True) -> dict:
+def rollout_on_memory(
+    result: SarsaResult, use_plan: bool = True, noise_mm: float = 0.0, rng: np.random.Generator | None = None
+) -> dict:
     """The exported executor itself on the memory (a synthetic roll-out): tips from the table after
-    each decision, as if the arm settled exactly where the memory says. Without the plan, the critics
-    alone decide from the start (how much of the policy the Q tables carry)."""
+    each decision, as if the arm settled exactly where the memory says (plus, with `noise_mm`, a
+    tracker's Gaussian noise on each reading). Without the plan, the critics alone decide from the start
+    (how much of the policy the Q tables carry)."""
+    rng = rng if rng is not None else np.random.default_rng(0)
     p = payload(result, use_plan)
     observations, actions = contract_signals()
     policy = tile_q.TileQPolicy(Contract(RIG, 50.0, observations, actions), p)
@@ -422,7 +426,8 @@ def rollout_on_memory(result: SarsaResult, use_plan: bool = True) -> dict:
     path = [s]
     tick = p.settle_ticks
     for _ in range(p.max_decisions + 1):
-        policy.step(memory.flat_tip()[s], tick, out)
+        reading = memory.flat_tip()[s] + (rng.normal(0.0, noise_mm, 3) if noise_mm > 0 else 0.0)
+        policy.step(reading, tick, out)
         if policy.solved_tick is not None:
             break
         s = _entry_of(memory, out)
