@@ -74,7 +74,6 @@ class Curve:
             "force_n": np.round(self.force_n[::every], 4).tolist(),
         }
 
-
     @staticmethod
     def from_dict(doc: dict[str, Any]) -> Curve:
         """A curve read back from `as_dict` (thinned as it was written)."""
