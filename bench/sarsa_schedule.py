@@ -54,6 +54,9 @@ def main() -> None:
                     "steps": int(result.steps.sum()),
                     "first_goal_episode": result.first_goal_episode,
                     "solved_on_memory": result.greedy["solved"],
+                    "critics_alone_on_memory": result.greedy["critics_alone"]["solved"],
+                    "plan_length": len(result.plan),
+                    "shortest_path": sarsa.shortest_path(task),
                 }
             )
     walls = [r["wall_s"] for r in runs]

@@ -45,6 +45,9 @@ def test_workspace_files_read_back(tmp_path: Path) -> None:
     assert doc["points"] == 5 and doc["source"] == "plant"
     np.testing.assert_allclose(table[:, 6:], ws.tip_mm, atol=1e-4)
     np.testing.assert_allclose(doc["extent_mm"], ws.extent_mm, atol=0.01)
+    cloud = np.array(doc["cloud_mm"])  # every CLOUD_EVERY-th point, the start first, for Fig. 6
+    np.testing.assert_allclose(cloud, ws.tip_mm[:: soft_workspace.CLOUD_EVERY], atol=0.005)
+    assert doc["max_offset_mm"] == pytest.approx(float(np.hypot(*ws.tip_mm[:, :2].T).max()), abs=0.005)
 
 
 def test_a_memory_entry_through_the_daemon_agrees_with_the_plant() -> None:
@@ -73,6 +76,18 @@ def test_memory_file_round_trip(tmp_path: Path) -> None:
     assert back.switching_servo == 1  # T2: 50° in I, 0° in II
     doc = json.loads((tmp_path / "m.json").read_text())
     assert doc["entries"][0]["pressure_bar"] == [0.9, 0.9, 0.9] and doc["entries"][0]["config"] == "I"
+    check = {"tip_mm": {"median": 0.1, "max": 0.2}, "stiffness_n_per_cm": {"median": 0.01, "max": 0.1}}
+    memory.save(tmp_path / "c.json", check)
+    assert json.loads((tmp_path / "c.json").read_text())["plant_check"] == check
+    assert soft_memory.Memory.load(tmp_path / "c.json").digest() == back.digest()
+
+
+def test_the_plant_check_of_a_plant_memory_is_zero() -> None:
+    """The daemon's memory is checked against the plant's; the plant's own memory against itself is exact."""
+    with make_backend("local") as backend:
+        memory = soft_memory.collect(backend, "plant", seed=2)
+        check = soft_memory.plant_check(memory, backend)
+    assert check["tip_mm"]["max"] == 0.0 and check["stiffness_n_per_cm"]["max"] == 0.0
 
 
 def test_axial_stiffness_rises_with_pressure_in_the_characterisation() -> None:
@@ -84,6 +99,8 @@ def test_axial_stiffness_rises_with_pressure_in_the_characterisation() -> None:
     s = soft_stiffness.summary(curves)
     assert s["axial_force_variability"]["II axial 30deg"]["paper_pct"] == 126
     assert curves[0].displacement_mm[-1] == pytest.approx(20.0)  # configurations I and II: 2 cm
+    back = soft_stiffness.Curve.from_dict(json.loads(json.dumps(curves[1].as_dict())))
+    assert back.task == curves[1].task and back.stiffness_n_per_cm == pytest.approx(high, rel=0.02)
 
 
 def test_cli_identify_soft_on_tiny_settings(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
