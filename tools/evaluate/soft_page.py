@@ -325,6 +325,7 @@ def _claims(data: PageData) -> str:
     lo, hi = data.stiffness["range_n_per_cm"]
     tr = _trends(data)
     var = _variability(data)
+    levels = next(iter(data.memories.values())).levels_bar
     mem_lo = [float(m.flat_stiffness().min()) for m in data.memories.values()]
     mem_hi = [float(m.flat_stiffness().max()) for m in data.memories.values()]
     main = data.runs(BOTH, "main")
@@ -359,7 +360,7 @@ def _claims(data: PageData) -> str:
             "Stiffness over V-B's configurations (Fig. 7, 8)",
             f"{_f(PAPER['stiffness_range'][0], 1)}–{_f(PAPER['stiffness_range'][1], 1)} N/cm",
             f"{_f(lo)}–{_f(hi)} N/cm (build {data.stiffness.get('emulator_seed')})",
-            "yes" if lo <= 1.0 and hi >= 5.0 else "partly",
+            _range_verdict(lo, hi),
         ),
         (
             "Stiffness rises with pressure",
@@ -389,9 +390,10 @@ def _claims(data: PageData) -> str:
         (
             "Memory stiffness (V-C; the tile coder's S range, V-E)",
             f"{_f(PAPER['memory_stiffness_range'][0], 1)}–{_f(PAPER['memory_stiffness_range'][1], 1)} N/cm",
-            f"{_ms(mem_lo)} to {_ms(mem_hi)} N/cm ({len(mem_lo)} builds)",
-            "no: in the emulator the force at 1 cm is the chambers' p·A, which no scale of the module "
-            "brings to the paper's 7× range over 1.9× of pressure (below); not calibrated",
+            f"{_ms(mem_lo)} to {_ms(mem_hi)} N/cm (over {len(mem_lo)} build{'s' if len(mem_lo) > 1 else ''})",
+            f"no: in the emulator the force at 1 cm is the chambers' p·A, so S spans {_f(float(np.mean(mem_hi)) / float(np.mean(mem_lo)), 1)}× "
+            f"over the memory's {_f(levels[-1] / levels[0], 1)}× of summed pressure, and no scale of the module gives the paper's "
+            f"{_f(PAPER['memory_stiffness_range'][1] / PAPER['memory_stiffness_range'][0], 1)}× (below); not calibrated",
         ),
         (
             "Main targets: both objectives met on the rig, repeats in the absorbing cell (V-F, Fig. 9c)",
@@ -403,7 +405,7 @@ def _claims(data: PageData) -> str:
             else _gap([r["rig"]["solved"] for r in main]),
         ),
         (
-            "Ten further start/target pairs (V-E (ii))",
+            f"{len(pairs) // len(data.evaluations)} further start/target pairs per build (V-E (ii): ten)",
             "consistent",
             f"{_count([r['rig']['solved'] for r in pairs])} on the own build",
             "yes"
@@ -415,7 +417,9 @@ def _claims(data: PageData) -> str:
             "positions met, stiffness varies",
             f"{_count(pos_in)} within 1.5 mm; stiffness error {_ms(pos_stiff)} N/cm "
             f"({_count(pos_stiff_in)} within 0.2) against {_ms(both_stiff)} with both objectives",
-            "yes" if pos and sum(pos_in) >= 0.9 * len(pos) else "partly",
+            "yes"
+            if pos and sum(pos_in) >= 0.9 * len(pos) and _mean(pos_stiff) > _mean(both_stiff)
+            else "partly: see the evaluation below",
         ),
         (
             "Repeats find different solutions (Fig. 9c, its 2.8 N target)",
@@ -429,6 +433,8 @@ def _claims(data: PageData) -> str:
 
 
 def _gap(flags: list[bool]) -> str:
+    if not flags:
+        return "not run"
     return f"no: {len(flags) - sum(flags)} of {len(flags)} missed (see the evaluation below)"
 
 
@@ -439,11 +445,25 @@ def _variability_verdict(var: dict[float, dict[str, float]], release: int) -> st
         return "not run"
     close = [abs(ours[c] - paper[c]) <= 0.25 * paper[c] for c in ours if c in paper]
     if all(close):
-        return "yes"
+        return "yes: each within a quarter of the paper's"
     return (
-        "partly: the trend with pressure holds, the size does not: the emulator's pressure stiffening is "
-        "nearly the same at both releases; the real module's grows as the tendons slacken"
+        f"partly: {sum(close)} of {len(close)} within a quarter of the paper's; stiffness rises with pressure "
+        "throughout, but the emulator's pressure stiffening is nearly the same at both releases, where the "
+        "real module's grows as the tendons slacken"
     )
+
+
+def _range_verdict(lo: float, hi: float) -> str:
+    """Whether the emulator's V-B range is the paper's: both ends within a tenth of its top."""
+    p_lo, p_hi = PAPER["stiffness_range"]
+    tol = 0.1 * p_hi
+    ok = abs(lo - p_lo) <= tol and abs(hi - p_hi) <= tol
+    return f"{'yes' if ok else 'partly'}: the ends {_f(lo - p_lo, 2)} and {_f(hi - p_hi, 2)} N/cm off the paper's"
+
+
+def _mean(values: Iterable[float | None]) -> float:
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else math.nan
 
 
 def _table(rows: Sequence[Sequence[str]]) -> str:
