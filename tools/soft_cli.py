@@ -378,7 +378,10 @@ def cmd_evaluate_soft(args: argparse.Namespace) -> int:
     record = evaluation.record(report)
     written = [evaluation.save(report, out), *soft_plots.figure9(record["runs"], memory, out)]
     if args.record is not None:
-        written.append(_write_json(Path(args.record), record))
+        path = Path(args.record)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(evaluation.dump_record(record))
+        written.append(path)
     for path in written:
         print(f"wrote {path}")
     for row in report["table"]:

@@ -330,6 +330,13 @@ def record(report: dict[str, Any]) -> dict[str, Any]:
     return {**{k: report[k] for k in keep}, "runs": runs}
 
 
+def dump_record(record: dict[str, Any]) -> str:
+    """The record as JSON text: its header indented, each run on one line (small, and diffs run by run)."""
+    head = json.dumps({k: v for k, v in record.items() if k != "runs"}, indent=1)
+    runs = ",\n".join("  " + json.dumps(r, separators=(",", ":")) for r in record["runs"])
+    return head[:-2] + ',\n "runs": [\n' + runs + "\n ]\n}\n"
+
+
 def table(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (target, variant) group: means over its runs, and how many were solved."""
     rows = []
