@@ -205,7 +205,7 @@ def build_differences(data: PageData) -> dict[str, Any]:
                 t = r["target"]
                 d = float(np.linalg.norm(mb.flat_tip()[t] - np.array(r["target_tip_mm"])))
                 e = abs(float(mb.flat_stiffness()[t]) - r["target_stiffness_n_per_cm"])
-                within.append(d <= 1.5 and e <= 0.2)
+                within.append((d <= 1.5 and e <= 0.2, bool(r["other_builds"][str(b)]["solved"])))
     if not tips:
         return {}
     t, s = np.concatenate(tips), np.concatenate(stiff)
@@ -271,7 +271,19 @@ def write_figures(data: PageData, img: Path) -> list[Path]:
             curves, img / "soft_fig8_lateral.png", f"Lateral stiffness (build {seed})"
         ),
     ]
-    return paths + soft_plots.figure9(data.runs(), data.memories[first], img)
+    paths += soft_plots.figure9(data.runs(), data.memories[first], img)
+    for path in paths:
+        _shrink(path)
+    return paths
+
+
+def _shrink(path: Path) -> None:
+    """A figure as a 256-colour palette PNG: the same picture in a third of the bytes, for the repository."""
+    from PIL import Image
+
+    with Image.open(path) as image:
+        small = image.convert("RGB").quantize(256)
+    small.save(path, optimize=True)
 
 
 def _head(data: PageData) -> str:
@@ -310,13 +322,17 @@ def _variability(data: PageData) -> dict[float, dict[str, float]]:
 def _trends(data: PageData) -> dict[str, Any]:
     table = data.stiffness["stiffness_n_per_cm"]
     rising = [all(np.diff([by[b] for b in sorted(by)]) > 0) for by in table.values() if len(by) > 1]
-    lower = []
+    lower, exceptions = [], []
     for key, by in table.items():
         config, axis, release = key.split()
         if release == "50deg" and f"{config} {axis} 30deg" in table:
             other = table[f"{config} {axis} 30deg"]
-            lower.append(all(by[b] < other[b] for b in by if b in other))
-    return {"rising": rising, "lower_at_50": lower}
+            higher = [b for b in by if b in other and by[b] >= other[b]]
+            lower.append(not higher)
+            exceptions += [
+                f"{config} {axis} at {b} bar ({_f(by[b])} against {_f(other[b])} N/cm)" for b in higher
+            ]
+    return {"rising": rising, "lower_at_50": lower, "exceptions": exceptions}
 
 
 def _claims(data: PageData) -> str:
@@ -373,7 +389,7 @@ def _claims(data: PageData) -> str:
             '"overall lower"',
             f"{sum(tr['lower_at_50'])} of {len(tr['lower_at_50'])} (configuration, axis) pairs, at every "
             "pressure",
-            "yes" if all(tr["lower_at_50"]) else "partly",
+            "yes" if all(tr["lower_at_50"]) else f"partly: not {', '.join(tr['exceptions'])}",
         ),
         (
             "Axial force variability, I / II / III at 30°",
@@ -486,14 +502,7 @@ def _targets(data: PageData) -> str:
         f"{sum(solved)} of {len(solved)} solved, {sum(plans)} of {len(plans)} plans within twice the "
         "shortest path"
     )
-    why_other = (
-        f"a policy plays its plan to the target's actuation, where another build's tip and stiffness "
-        f"are not the memory's: at the target entries they lie within 1.5 mm and 0.2 N/cm of the "
-        f"target in only {_count(within)} of the (run, other build) pairs; beyond that the critics, which "
-        "never saw that build's states and read the stiffness from the first build's map, rarely recover"
-        if within
-        else "no other build was run"
-    )
+    why_other = _why_other(within)
     rows = [
         ("target (issue 15)", "measured", "met?"),
         (
@@ -512,6 +521,22 @@ def _targets(data: PageData) -> str:
         "## Targets\n\nThe evaluation targets are the position-and-stiffness runs: the four main targets "
         "with every learning seed and the ten further pairs, on each measured build. No limit, band or "
         "tolerance was changed to meet them.\n\n" + _table(rows)
+    )
+
+
+def _why_other(within: list[tuple[bool, bool]]) -> str:
+    """Why policies miss on other builds: how often the target's actuation is itself within the
+    tolerances there, and how often the policy solved it in each case."""
+    if not within:
+        return "no other build was run"
+    inside = [solved for ok, solved in within if ok]
+    outside = [solved for ok, solved in within if not ok]
+    return (
+        "a policy plays its plan to the target's actuation, and on another build that actuation puts the "
+        f"tip and stiffness within 1.5 mm and 0.2 N/cm of the target in {_count([ok for ok, _ in within])} of "
+        f"the (run, other build) pairs; there the policy solved {len(inside) and sum(inside)} of {len(inside)}, "
+        f"elsewhere {len(outside) and sum(outside)} of {len(outside)}: the critics, which never saw that "
+        "build's states and read the stiffness from the first build's map, seldom recover"
     )
 
 
@@ -899,6 +924,9 @@ def _learning(data: PageData) -> str:
     ]
     alone = [r["critics_alone_rig"]["solved"] for r in both if "critics_alone_rig" in r]
     eps_lit = [r["literal"]["final_epsilon"] for r in lit]
+    noisy = [r["learning"]["critics_alone_noisy"] for r in both if "critics_alone_noisy" in r["learning"]]
+    noise_mm = noisy[0]["noise_mm"] if noisy else math.nan
+    noisy_solved, noisy_total = sum(n["solved"] for n in noisy), sum(n["rollouts"] for n in noisy)
     cpu = [r["learning"]["cpu_s"] for r in data.runs()]
     return f"""
 ## Learning (IV, V-E)
@@ -917,12 +945,14 @@ Per position-and-stiffness target, over every learning seed and build (plan leng
 
 Over all {len(both)} runs the plans are {_ms(ratio)} times the shortest path ({_count([r <= 2 for r in ratio])} at most
 twice); with the literal schedule {_ms(ratio_lit)} times ({_count([r <= 2 for r in ratio_lit])}), its ε ending at
-{_f(min(eps_lit) if eps_lit else math.nan, 0) if not eps_lit else f"{min(eps_lit):.0e}–{max(eps_lit):.0e}"}. What the critics learn on their own: greedy Q from the start without the plan reaches
+a median of {f"{np.median(eps_lit):.0e}" if eps_lit else "–"}. What the critics learn on their own: greedy Q from the start without the plan reaches
 the goal on the memory in {_count([r["learning"]["critics_alone_on_memory_solved"] for r in both])} runs (literal schedule:
 {_count([r["literal"]["critics_alone_on_memory_solved"] for r in lit])}), and on the rig of the memory's own build in {_count(alone)}. On the rig
-the critics see the tracker's reading, not the memory's: its noise and the daemon's path move the state
-across tile edges the memory's entries do not cross, and independent critics that agree on the memory
-can then pick a joint action none of them learned together; the plan does not depend on that.
+the critics see the tracker's reading, not the memory's: with the tracker's {_f(noise_mm, 2)} mm of noise added to
+the memory's tips, the critics alone reach the goal in {noisy_solved} of {noisy_total} roll-outs on the memory
+({_pct(noisy_solved, noisy_total)}), as the noise moves the state across tile edges the memory's entries do not cross and
+independent critics can then pick a joint action none of them learned together; the plan does not
+depend on that.
 Learning took {_ms(cpu, 2)} s of CPU per run (the whole {lc["episodes"]} × {lc["trials"]} schedule).
 
 ![Fig. 9b: accumulated reward](img/soft_fig9b_returns.png)
@@ -980,9 +1010,9 @@ solutions found lie within the required positional accuracy, but vary across the
 **On builds the memory was not measured on** the same policy files solve {_count([x["solved"] for x in other])}: of the
 {len(missed)} misses, {sum(not x["position_reached"] for x in missed)} miss the position and {sum(not x["stiffness_reached"] for x in missed)} the stiffness. The plan ends on the
 target's actuation, and at that actuation the other build is itself within 1.5 mm and 0.2 N/cm of the
-target in {_count(within)} of these (run, build) pairs; when it is not, the executor's critics take over
-on states they never visited, with the stiffness read from the first build's map, and the tip
-wanders. The paper ran one module; a lab's second module needs its own memory (about 10 minutes of
+target in {_count([ok for ok, _ in within])} of these (run, build) pairs, of which the policies solved
+{sum(solved for ok, solved in within if ok)}; in the others the executor's critics take over on states they never visited, with the
+stiffness read from the first build's map, and solved {sum(solved for ok, solved in within if not ok)} of {sum(not ok for ok, _ in within)}. The paper ran one module; a lab's second module needs its own memory (about 10 minutes of
 rig time at 2.5 s an entry) or a policy that measures more than it does.
 
 ![Fig. 9a: stiffness map, targets and rig solutions](img/soft_fig9a_stiffness_map.png)
