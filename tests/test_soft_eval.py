@@ -17,7 +17,11 @@ from test_sarsa import MEMORY, START, synthetic_memory
 from spinal.policies.bundle import read_bundle
 from spinal.tools.cli import main
 from spinal.tools.evaluate import soft as evaluation
+from spinal.tools.evaluate import soft_page
 from spinal.tools.train import sarsa
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA, PAGE = ROOT / "docs" / "data" / "soft", ROOT / "docs" / "results-soft.md"
 
 
 def test_the_papers_start_and_targets() -> None:
@@ -115,26 +119,107 @@ def test_cli_train_sarsa_refuses_a_target_off_the_memory(
     assert "no memory entry lies within 1.5 mm and 0.2 N/cm" in capsys.readouterr().err
 
 
-def test_cli_evaluate_soft_on_tiny_settings(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """One target, one repeat, one pair, both variants, through the daemon; the memory is synthetic, so the
-    rig's tip need not land on it: this checks the run and its files, not the errors."""
-    synthetic_memory().save(tmp_path / "memory.json")
-    code = main(["evaluate", "soft", "--memory", str(tmp_path / "memory.json"), "--config", str(SOFT_CONFIG),
+def test_the_page_end_to_end_in_its_quick_form(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The whole pipeline at tiny settings: the memory measured on the plant of build 1, one target and one
+    pair learned (15 episodes) and run through the daemon on build 1, without the plan, and on build 2; the
+    V-B curves and the workspace grid cut down; then the page and its figures from those records alone."""
+    data = tmp_path / "data"
+    config = str(SOFT_CONFIG)
+    assert main(["identify", "soft", "memory", "--source", "plant", "--seed", "1", "--config", config,
+                 "--out", str(tmp_path / "m"), "--quiet"]) == 0  # fmt: skip
+    data.mkdir()
+    (data / "memory-1.json").write_text((tmp_path / "m" / "memory.json").read_text())
+    code = main(["evaluate", "soft", "--memory", str(data / "memory-1.json"), "--config", config,
                  "--targets", "1", "--repeats", "1", "--pairs", "1", "--episodes", "15",
-                 "--out", str(tmp_path), "--quiet"])  # fmt: skip
+                 "--other-builds", "2", "--out", str(tmp_path / "e"),
+                 "--record", str(data / "evaluation-1.json"), "--quiet"])  # fmt: skip
     assert code == 0
-    report = json.loads((tmp_path / "evaluation.json").read_text())
+    report = json.loads((tmp_path / "e" / "evaluation.json").read_text())
     assert [(r["case"]["name"], r["case"]["variant"]) for r in report["results"]] == [
         ("T1", "position+stiffness"),
         ("T1", "position only"),
         ("S1", "position+stiffness"),
     ]
     for r in report["results"]:
-        assert r["rig"]["final_state"] == "IDLE"
-        assert r["rig"]["stiffness_n_per_cm"] is not None and 0.3 < r["rig"]["stiffness_n_per_cm"] < 15.0
-    for name in ("a_stiffness_map", "b_returns", "c_reward_matrix", "d_position_only"):
-        assert (tmp_path / f"soft_fig9{name}.png").stat().st_size > 0
-    assert len(capsys.readouterr().out.splitlines()) >= 3 + 4
+        rigs = [
+            r["rig"],
+            *r.get("other_builds", {}).values(),
+            *([r["critics_alone_rig"]] if "critics_alone_rig" in r else []),
+        ]
+        assert len(rigs) == (3 if r["case"]["variant"] == evaluation.BOTH else 1)
+        for rig in rigs:
+            assert rig["final_state"] == "IDLE"
+            assert rig["stiffness_n_per_cm"] is not None and 0.3 < rig["stiffness_n_per_cm"] < 15.0
+    assert [x["emulator_seed"] for x in report["results"][0]["other_builds"].values()] == [2]
+    record = json.loads((data / "evaluation-1.json").read_text())
+    assert set(record["builds"]) == {"1", "2"} and "literal" in record["runs"][0]
+    assert "tip_at_decisions_mm" not in record["runs"][0]["rig"]  # the record keeps no telemetry
+    assert main(["identify", "soft", "stiffness", "--configs", "I", "--releases", "30,50", "--pressures",
+                 "0.9,1.7", "--axes", "axial", "--out", str(tmp_path / "s"), "--quiet"]) == 0  # fmt: skip
+    assert main(["identify", "soft", "workspace", "--source", "plant", "--levels", "2", "--stretches", "2",
+                 "--out", str(tmp_path / "s"), "--quiet"]) == 0  # fmt: skip
+    for name in ("stiffness.json", "workspace.json"):
+        (data / name).write_text((tmp_path / "s" / name).read_text())
+    page = tmp_path / "results-soft.md"
+    assert (
+        main(["evaluate", "soft", "--from", str(data), "--page", str(page), "--img", str(tmp_path / "img")])
+        == 0
+    )
+    text = page.read_text()
+    assert text.startswith("# Soft arm") and "## The paper's claims on the emulator" in text
+    assert text.index("## The paper's claims") < text.index("## Targets") < text.index("## What was run")
+    assert text == soft_page.page(soft_page.load(data))  # the same records, the same page
+    for name in ("fig6_workspace", "fig7_axial", "fig8_lateral", "fig9a_stiffness_map", "fig9b_returns",
+                 "fig9c_reward_matrix", "fig9d_position_only", "plans", "builds"):  # fmt: skip
+        assert (tmp_path / "img" / f"soft_{name}.png").stat().st_size > 0
+    capsys.readouterr()
+
+
+def test_the_committed_page_is_the_generators_output() -> None:
+    """docs/results-soft.md is what `spinal evaluate soft --from docs/data/soft` writes from the committed
+    records: no number on it was typed in."""
+    assert PAGE.read_text() == soft_page.page(soft_page.load(DATA))
+
+
+def test_the_page_refuses_an_empty_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["evaluate", "soft", "--from", str(tmp_path), "--page", str(tmp_path / "p.md")]) == 2
+    err = capsys.readouterr().err
+    assert "no memory-<seed>.json" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_workspace_bound_is_the_smallest_tendon_spread() -> None:
+    """Seed 002's module (150 mm, 2.7 cm of release, lines on r = 30 mm): the bend is bounded where the
+    lines' lengths spread least (a bend towards a line: 1.5 · r · θ), 0.60 rad and 9.8 cm across."""
+    b = soft_page.geometry_bound()
+    assert b["theta_rad"] == pytest.approx(27.0 / (30.0 * 1.5))
+    assert b["theta_rad"] == pytest.approx(0.60, abs=0.005) and 2 * b["side_mm"] == pytest.approx(
+        97.8, abs=0.5
+    )
+    assert b["arc_mm"] == pytest.approx(150.0 + 18.0)
+    assert b["longest_mm"] == pytest.approx(177.0) and b["cc_side_mm"] == pytest.approx(128.3, abs=0.5)
+    # Every direction: the lines' spread of cos(ψ − αᵢ) is never below 1.5, so no bend exceeds θ.
+    psi = np.linspace(0.0, 2 * np.pi, 721)
+    alpha = np.radians([180.0, 300.0, 60.0])
+    spread = np.ptp(np.cos(psi[:, None] - alpha[None, :]), axis=1)
+    assert spread.min() == pytest.approx(1.5) and spread.max() == pytest.approx(np.sqrt(3.0))
+
+
+def test_the_memory_fit_finds_the_pressure_slope() -> None:
+    """On the linear synthetic memory the fit of S against the summed pressure is exact where the three
+    chambers' slopes are equal and close to their mean otherwise."""
+    fits = soft_page.memory_fit(MEMORY)
+    assert [f["config"] for f in fits] == ["I", "II"]
+    assert fits[0]["slope"] == pytest.approx(np.mean([1.17, 1.25, 1.26]), abs=0.01) and fits[0]["r2"] > 0.99
+    assert fits[0]["bar_lo"] == pytest.approx(2.7) and fits[0]["bar_hi"] == pytest.approx(5.1)
+
+
+def test_a_run_meets_the_first_target_only_with_a_short_plan() -> None:
+    run = {"rig": {"solved": True}, "learning": {"plan_length": 6, "shortest_path": 3}}
+    assert soft_page.own_ok(run)
+    assert not soft_page.own_ok({**run, "learning": {"plan_length": 7, "shortest_path": 3}})
+    assert not soft_page.own_ok({**run, "rig": {"solved": False}})
+    assert soft_page._verdict(90.0, 0.90, "why").startswith("**met**")
+    assert soft_page._verdict(80.0, 0.90, "why") == "**not met**, by 10 points: why"
 
 
 def test_settings_carry_the_learning_config() -> None:

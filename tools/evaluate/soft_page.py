@@ -599,7 +599,7 @@ def _spread_rows(data: PageData) -> list[tuple[str, ...]]:
     lists = lambda v: ", ".join(f"{x:+.2f}" for x in v)  # noqa: E731
     factors = lambda v: ", ".join(f"{x:.3f}" for x in v)  # noqa: E731
     rows = [
-        ("tolerance (σ; ±3σ)", "what it moves", *(f"build {s}" for s in seeds)),
+        ("tolerance (1 σ)", "what it moves", *(f"build {s}" for s in seeds)),
         (
             f"line length at 0°: {spread['tendon_length_sd_m'] * 1e3:.2f} mm",
             "T1-T3 rest length (the tilt of Fig. 6); mm",
