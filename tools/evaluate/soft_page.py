@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from spinal.device_sim.rigs.soft_arm.model import ModuleGeometry
+from spinal.tools.identify import soft_memory
 from spinal.tools.identify.soft_memory import Memory
 from spinal.tools.identify.soft_stiffness import CONFIGS, Curve
 
@@ -693,11 +694,11 @@ def _differences(data: PageData) -> str:
   probe's force at 1 cm is, once the lines go slack under the push, the chambers' pressure force: in
   each configuration S = a + b · (P1 + P2 + P3) fits the memory with R² {_f(min(r2))}–{_f(max(r2))}, b = {_f(min(slopes))}–{_f(max(slopes))} N/cm per bar and a =
   {_f(min(offsets))}–{_f(max(offsets))} N/cm. The summed pressure only varies {_f(bar_ratio)}-fold ({_f(fit[0]["bar_lo"], 1)} to {_f(fit[0]["bar_hi"], 1)} bar), so S varies
-  {_ms(ratios)}-fold, where the paper's range is {_f(p_hi / p_lo, 1)}-fold. Scaling the chambers' area to put the memory's top at
+  {_ms(ratios)}-fold, where the paper's range, if its memory fills it, is {_f(p_hi / p_lo, 1)}-fold. Scaling the chambers' area to put the memory's top at
   {_f(p_hi, 1)} N/cm (× {_f(scale)}) would scale V-B's by about as much: its configuration III inflates all three
   chambers as the memory does and reaches {_f(iii_top)} N/cm here against the paper's overall top of {_f(PAPER["stiffness_range"][1], 1)}; and no scale gives a {_f(p_hi / p_lo, 1)}-fold range: the real
-  module's stiffness must depend on something our model does not have (the tendons' slack, buckling of
-  the bent module under the push), and the paper does not give Fig. 7's values to fit it to. So the
+  module's stiffness must depend on something our model does not have (perhaps the tendons' slack, or
+  the bent module buckling under the push), and the paper does not give Fig. 7's values to fit it to. So the
   module keeps its V-B calibration, and the tile coder's ranges of R, φ, θ and S and the stiffness
   targets are taken from each memory (each range widened by 5% a side), keeping the paper's tile counts
   (10, 10, 20, 35), its 4 offset tilings and all its learning parameters.
@@ -726,6 +727,8 @@ def _differences(data: PageData) -> str:
 
 def _readings(data: PageData) -> str:
     lc = next(iter(data.evaluations.values()))["settings"]["learning"]
+    eps = [r["literal"]["final_epsilon"] for r in data.runs(BOTH) if "literal" in r]
+    eps_literal = f"{np.median(eps):.0e}" if eps else "–"
     return f"""
 ## Readings of the paper's method (ours where it is silent)
 
@@ -750,8 +753,8 @@ def _readings(data: PageData) -> str:
   learned joint policy. After an episode that reached the goal, the greedy critics alone are rolled out
   on the memory from the start; ε halves when they reach the goal in no more joint actions than the
   plan, whose way they then become. Read word for word (halve at every episode that reached the goal,
-  the plan replayed exactly), ε falls to about 10⁻⁹⁰ within the run: each episode replays the plan to
-  the goal, nothing explores, the first long plan stays and the critics never learn the way
+  the plan replayed exactly), ε falls to {eps_literal} (median) within the run: each episode replays the
+  plan to the goal, nothing explores, the first long plan stays and the critics seldom learn the way
   (the "literal" columns below, learned on the same memories).
 - **Shortest path.** The fewest joint actions from the start to an absorbing entry on the memory,
   breadth-first over its 250 entries and 54 joint actions: every chamber moves one level per action,
@@ -934,7 +937,7 @@ def _learning(data: PageData) -> str:
 Hyperparameters (the `SarsaConfig` dataclass, written verbatim into every policy file's provenance and
 into each record): {lc["episodes"]} episodes × {lc["trials"]} trials, α = {lc["alpha"]:g}, λ = {lc["trace_decay"]:g} (accumulating traces), γ = {lc["gamma"]:g}, ε = {lc["epsilon"]:g}
 halved as read above, weights initialised at {lc["initial_weight"]:g} (optimistic: every return is ≤ 0), {lc["tilings"]} tilings of
-{" × ".join(str(t) for t in lc["tiles"])} tiles (280,000 tiles) with asymmetric offsets (1, 3, 5, 7)/4 of a tile, hashed by
+{" × ".join(str(t) for t in lc["tiles"])} tiles ({int(np.prod(lc["tiles"])) * lc["tilings"]:,} tiles) with asymmetric offsets (1, 3, 5, 7)/4 of a tile, hashed by
 Fibonacci hashing with linear probing into a {2 ** lc["table_bits"]:,}-slot index table saved with the weights. Four
 critics, vectorised: one (agent, slot, action) weight array and one trace array.
 
@@ -985,6 +988,7 @@ def _evaluation(data: PageData) -> str:
     diff = build_differences(data)
     within = diff.get("target_within", [])
     first = min(data.memories)
+    memory_minutes = data.memories[first].size * (soft_memory.SETTLE_S + soft_memory.PUSH_S) / 60.0
     return f"""
 ## Evaluation on the rig (V-F, Fig. 9)
 
@@ -1012,8 +1016,8 @@ solutions found lie within the required positional accuracy, but vary across the
 target's actuation, and at that actuation the other build is itself within 1.5 mm and 0.2 N/cm of the
 target in {_count([ok for ok, _ in within])} of these (run, build) pairs, of which the policies solved
 {sum(solved for ok, solved in within if ok)}; in the others the executor's critics take over on states they never visited, with the
-stiffness read from the first build's map, and solved {sum(solved for ok, solved in within if not ok)} of {sum(not ok for ok, _ in within)}. The paper ran one module; a lab's second module needs its own memory (about 10 minutes of
-rig time at 2.5 s an entry) or a policy that measures more than it does.
+stiffness read from the first build's map, and solved {sum(solved for ok, solved in within if not ok)} of {sum(not ok for ok, _ in within)}. The paper ran one module; a lab's second module needs its own memory ({_f(memory_minutes, 0)} minutes of rig
+time: {data.memories[first].size} entries of {_f(soft_memory.SETTLE_S + soft_memory.PUSH_S, 1)} s) or a policy that measures more than it does.
 
 ![Fig. 9a: stiffness map, targets and rig solutions](img/soft_fig9a_stiffness_map.png)
 ![Fig. 9c: solutions on the reward matrix](img/soft_fig9c_reward_matrix.png)
