@@ -11,6 +11,7 @@ import logging
 import os
 import signal
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -133,15 +134,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     from spinal.firmware_host.control.process import ControlError, ControlProcess
     from spinal.firmware_host.policy_store import PolicyStore, StoreError
 
+    refused = _check_view_and_mcap(args)
+    if refused:
+        print(f"spinal run: {refused}", file=sys.stderr)
+        return EXIT_REFUSED
+    scratch = tempfile.TemporaryDirectory(prefix="spinal-run-") if args.mcap and not args.telemetry else None
     emulator_proc = None
     emulator_thread = None
     control: ControlProcess | None = None
+    view = None
     try:
         config = _apply_run_overrides(load_config(args.config), args)
         emulated = [r for r in config.rigs if r.emulator_section().get("enabled")]
         if args.lockstep and len(emulated) != len(config.rigs):
             raise ConfigError("--lockstep runs the emulator in-process; it cannot drive real boards")
         telemetry = Path(args.telemetry) if args.telemetry else None
+        if scratch is not None:  # --mcap without --telemetry: the MCAP is written from a scratch log
+            telemetry = Path(scratch.name) / "run.tlm"
+        if args.view and (args.lockstep or not config.control.enabled):
+            raise ConfigError(
+                "--view reads the daemon through its control channel: it needs a real-time run with "
+                "[control] enabled (not --lockstep or --no-control)"
+            )
         options = RunOptions(
             duration_s=args.duration or None,
             lockstep=args.lockstep,
@@ -153,6 +167,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             # deadline); it binds first, so a port in use is refused before any store, bus or
             # emulator is opened.
             control = ControlProcess.start(config)
+        if args.view:
+            from spinal.tools.live_view import ViewProcess
+
+            assert control is not None
+            view = ViewProcess.start(
+                control.address, Path(args.config).resolve(), args.view, config.process.control_cpu_affinity
+            )
+            print(f"spinal run: live view on {view.url} (Foxglove: Open connection)", file=sys.stderr)
         store = None
         if config.store_dir is not None and not args.lockstep:
             store = PolicyStore(config.store_dir)  # a damaged store is named file by file
@@ -184,6 +206,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                 emulator_thread.start()
     except (ConfigError, DaemonError, ControlError, StoreError, ValueError, OSError, RuntimeError) as exc:
         print(f"spinal run: {exc}", file=sys.stderr)
+        if view is not None:
+            view.stop()
         if control is not None:
             control.stop()
         for thing in (emulator_thread, emulator_proc):
@@ -201,6 +225,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         add_measured_load(summary, config)
         _add_child_affinity(summary, daemon, emulator_proc, control)
     finally:
+        if view is not None:
+            view.stop()
         if control is not None:
             control.stop()
         for thing in (emulator_thread, emulator_proc):
@@ -218,11 +244,54 @@ def cmd_run(args: argparse.Namespace) -> int:
             plot_run(Path(path), out)
             plots.append(str(out))
         summary["plot"] = plots
+    if args.mcap:
+        refused = _write_run_mcap(summary, Path(args.mcap), scratch)
+        if refused:
+            print(f"spinal run: {refused}", file=sys.stderr)
+    if view is not None:
+        summary["view"] = view.url
     if args.json:
         print(json.dumps(summary))
     else:
         print(format_summary(summary))
     return run_exit_code(summary)
+
+
+def _check_view_and_mcap(args: argparse.Namespace) -> str | None:
+    """What refuses --view or --mcap before anything starts (an address off loopback, a missing extra)."""
+    if args.view:
+        from spinal.tools.live_view import ViewError, check_view
+
+        try:
+            check_view(args.view)
+        except ViewError as exc:
+            return f"--view: {exc}"
+    if args.mcap:
+        from spinal.tools.mcap_export import check_writer
+
+        try:
+            check_writer(Path(args.mcap))
+        except ValueError as exc:
+            return f"--mcap: {exc}"
+    return None
+
+
+def _write_run_mcap(summary: dict[str, Any], out: Path, scratch: Any) -> str | None:
+    """--mcap: the run's telemetry as MCAP, after the run (the loop never pays for it)."""
+    from spinal.tools.mcap_export import write_mcap
+    from spinal.tools.telemetry import read
+
+    try:
+        tlms = [read(r["telemetry"]["path"]) for r in summary["rigs"].values()]
+        summary["mcap"] = write_mcap(tlms, out, summary)["path"]
+    except (ValueError, OSError) as exc:
+        return f"--mcap {out}: {exc}"
+    finally:
+        if scratch is not None:
+            for r in summary["rigs"].values():
+                r["telemetry"]["path"] = None  # the scratch log goes with its folder
+            scratch.cleanup()
+    return None
 
 
 def _add_child_affinity(summary: dict[str, Any], daemon: Any, *children: Any) -> None:
@@ -439,13 +508,35 @@ def cmd_telemetry_info(args: argparse.Namespace) -> int:
 def cmd_telemetry_export(args: argparse.Namespace) -> int:
     from spinal.tools.telemetry import export, read
 
+    if args.mcap:
+        return _export_mcap(args.file, Path(args.mcap))
     fmt, out = ("csv", args.csv) if args.csv else ("parquet", args.parquet)
+    if len(args.file) > 1:
+        return _fail(
+            "telemetry export", f"--{fmt} takes one .tlm file, got {len(args.file)} (--mcap takes several)"
+        )
     try:
-        tlm = read(args.file)
+        tlm = read(args.file[0])
         export(tlm, Path(out), fmt)
     except (ValueError, OSError) as exc:
         return _fail("telemetry export", exc)
     print(f"wrote {out} ({len(tlm.rows)} rows, {len(tlm.columns())} columns)")
+    return EXIT_OK
+
+
+def _export_mcap(files: list[str], out: Path) -> int:
+    """`telemetry export FILE... --mcap OUT`: the events come from the run's `.stats.json` beside them."""
+    from spinal.tools.mcap_export import summary_beside, write_mcap
+    from spinal.tools.telemetry import read
+
+    try:
+        tlms = [read(f) for f in files]
+        summary = summary_beside(Path(files[0]))
+        written = write_mcap(tlms, out, summary)
+    except (ValueError, OSError) as exc:
+        return _fail("telemetry export", exc)
+    events = "" if summary else " (no .stats.json beside it: no events)"
+    print(f"wrote {out} ({written['messages']} messages on {len(written['channels'])} channels){events}")
     return EXIT_OK
 
 
@@ -521,6 +612,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=_seed, help="emulator seed (overrides the config)")
     run.add_argument("--no-control", action="store_true", help="do not open the control channel")
     run.add_argument("--store", metavar="DIR", help="policy store directory (overrides the config)")
+    run.add_argument(
+        "--mcap",
+        metavar="OUT",
+        help="after the run, write its telemetry as MCAP for Foxglove and PlotJuggler",
+    )
+    run.add_argument(
+        "--view",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help="serve a Foxglove live view on loopback while it runs (default 127.0.0.1:8765; `spinal view`)",
+    )
     run.set_defaults(func=cmd_run)
 
     sim = sub.add_parser("sim", help="hardware emulator").add_subparsers(dest="sim_command", required=True)
@@ -595,6 +698,9 @@ def build_parser() -> argparse.ArgumentParser:
     from spinal.tools.status_view import add_status_parser
 
     add_status_parser(sub)
+    from spinal.tools.live_view import add_view_parser
+
+    add_view_parser(sub)
     from spinal.tools.control_cmd import add_control_parser
 
     add_control_parser(sub)
@@ -651,11 +757,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="Columns: t_s (seconds from the run's start), tick, state and state_name, every "
         "signal as FIELD.SIGNAL (observed.FDP.length_m, command.FDP.current_mA) and the rig's extras.",
     )
-    export.add_argument("file", help="a .tlm file")
+    export.add_argument("file", nargs="+", help="a .tlm file (with --mcap: every rig's of one run)")
     where = export.add_mutually_exclusive_group(required=True)
     where.add_argument("--csv", metavar="OUT", help="write CSV here")
     where.add_argument(
         "--parquet", metavar="OUT", help="write Parquet here (the run's header in its metadata)"
+    )
+    where.add_argument(
+        "--mcap",
+        metavar="OUT",
+        help="write MCAP here: one channel per signal group of each rig, for Foxglove and PlotJuggler",
     )
     export.set_defaults(func=cmd_telemetry_export)
 

@@ -102,4 +102,8 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  process        {s['process_described']}")
     for plot in s.get("plot") or []:
         lines.append(f"  plot           {plot}")
+    if s.get("mcap"):
+        lines.append(f"  mcap           {s['mcap']} (Foxglove, PlotJuggler: docs/live-view.md)")
+    if s.get("view"):
+        lines.append(f"  live view      {s['view']} (served while it ran)")
     return "\n".join(lines)
