@@ -37,14 +37,15 @@ class FoxgloveClient:
     subscribed: dict[int, int] = field(default_factory=dict)  # subscription id -> channel id
     bytes_received: int = 0
     _next_sub: int = 1
+    _connection: Any = None
 
     def __enter__(self) -> FoxgloveClient:
-        self.ws = connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=30, max_size=None)
+        self._connection = connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=30, max_size=None)
+        self.ws = self._connection.__enter__()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.ws is not None:
-            self.ws.close()
+        self._connection.__exit__(None, None, None)
 
     def by_topic(self) -> dict[str, dict[str, Any]]:
         return {c["topic"]: c for c in self.channels.values()}

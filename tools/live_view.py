@@ -405,7 +405,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         pass
     finally:
         view.close()
-    rows = ", ".join(f"{f.name} {f.rows} rows" for f in view.feeds.values()) or "no rig seen"
+    rows = ", ".join(f"{f.name} {f.rows} rows" for f in view.feeds.values()) or "no rig (no daemon answered)"
     print(f"spinal view: served {rows}, {view.bytes_logged} bytes of messages")
     return 0
 
