@@ -50,6 +50,7 @@ BENCHES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "soft_plant_speed": ((), ("--seconds", "2", "--sample", "40")),
     "soft_plant_stiffness": ((), ()),
     "affinity_runs": ((), ("--runs", "1", "--seconds", "2")),
+    "live_view": ((), ("--seconds", "3")),
 }
 
 

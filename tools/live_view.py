@@ -44,7 +44,7 @@ STOP_TIMEOUT_S = 5.0
 VIEW_EVENTS_PER_S = DEFAULT_LIMITS.work_per_s / 2
 MISSING_EXTRA = "the live view needs foxglove-sdk: pip install 'spinal[view]'"
 _ENVELOPE = frozenset({"id", "ok", "event"})
-_URL = re.compile(r"ws://[^\s;,()]+")
+URL_PATTERN = re.compile(r"ws://[^\s;,()]+")  # how the view's first line names its server
 
 
 class ViewError(ValueError):
@@ -309,12 +309,17 @@ class ViewProcess:
 
     @classmethod
     def start(
-        cls, control_address: str, config_path: Path, listen: str, cpus: tuple[int, ...] | None = None
+        cls,
+        control_address: str,
+        config_path: Path,
+        listen: str,
+        cpus: tuple[int, ...] | None = None,
+        interval_s: float = DEFAULT_INTERVAL_S,
     ) -> ViewProcess:
         """Start it and wait until it serves; ViewError with its own reason if it cannot."""
         check_view(listen)
         command = [sys.executable, "-m", "spinal", "view", control_address, "--config", str(config_path)]
-        command += ["--listen", listen, "--niceness", str(VIEW_NICENESS)]
+        command += ["--listen", listen, "--interval", str(interval_s), "--niceness", str(VIEW_NICENESS)]
         process, _ = start_pinned(
             cpus,
             lambda: subprocess.Popen(
@@ -323,7 +328,7 @@ class ViewProcess:
         )
         assert process.stdout is not None and process.stderr is not None
         line = _read_line(process.stdout, READY_TIMEOUT_S)
-        found = _URL.search(line)
+        found = URL_PATTERN.search(line)
         if found is None:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 process.wait(timeout=STOP_TIMEOUT_S)
