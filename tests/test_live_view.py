@@ -82,12 +82,13 @@ def view(both: LiveDaemon) -> Iterator[Child]:
     child.stop()
 
 
-def ring_row(live: LiveDaemon, rig: str, tick: int) -> np.void:
-    """The daemon's own telemetry row of a rig tick (the ring holds the last 8192)."""
+def ring_row(live: LiveDaemon, rig: str, tick: int) -> np.void | None:
+    """The daemon's own telemetry row of a rig tick, while its ring still holds it (the last 8192 rows:
+    41 s of the finger's)."""
     ring = next(r for r in live.daemon.rigs if r.name == rig).ring
     hit = np.flatnonzero(ring.buf["tick"][: min(ring.rows_committed, ring.capacity)] == tick)
-    assert len(hit) == 1, f"{rig} tick {tick} not in the ring"
-    return ring.buf[hit[0]]
+    assert len(hit) <= 1
+    return ring.buf[hit[0]] if len(hit) else None
 
 
 def counts(messages: list[Received]) -> dict[str, int]:
@@ -128,6 +129,8 @@ def test_channels_schemas_and_values(both: LiveDaemon, view: Child) -> None:
         if group == "events":
             continue
         row = ring_row(both, rig, m.message["tick"])
+        if row is None:
+            continue  # overwritten on a slow machine: the messages since are checked
         assert m.log_time == int(row["t_ns"]), "log time is the tick's t_ns"
         if group in ("observed", "requested", "command", "supervised"):
             table = signals[rig][
@@ -175,7 +178,8 @@ def test_a_transition_during_the_view_is_an_event(both: LiveDaemon, view: Child)
         for t in next(r for r in both.daemon.rigs if r.name == "fes").supervisor.transitions
         if t.cause == "disarmed by the control channel"
     )
-    assert event.log_time == int(ring_row(both, "fes", transition.tick)["t_ns"])
+    row = ring_row(both, "fes", transition.tick)
+    assert row is not None and event.log_time == int(row["t_ns"])
     stamp = event.message["timestamp"]
     assert stamp["sec"] * 10**9 + stamp["nsec"] == event.log_time
 
@@ -191,7 +195,9 @@ def test_without_a_config_signals_are_named_by_index(both: LiveDaemon) -> None:
     for m in messages:
         if m.topic == "/finger/command":
             row = ring_row(both, "finger", m.message["tick"])
-            assert [m.message[str(j)] for j in range(6)] == [float(v) for v in row["command"]]
+            assert row is not None and [m.message[str(j)] for j in range(6)] == [
+                float(v) for v in row["command"]
+            ]
     assert "spinal view: served finger" in out
 
 

@@ -239,8 +239,8 @@ class LiveView:
             self.stop_event.wait(RETRY_S)
 
     def _on_row(self, feed: _RigFeed, row: dict[str, Any]) -> None:
-        if "tick" not in row:
-            return
+        if "tick" not in row or (feed.last is not None and int(row["tick"]) == feed.last[0]):
+            return  # a row already shown (the channel resends the newest when no newer one came)
         try:
             layout = RigLayout.from_row(feed.name, feed.kind, row, feed.table)
         except ValueError as exc:
