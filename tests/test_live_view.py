@@ -234,6 +234,17 @@ def test_refusals(capsys: pytest.CaptureFixture[str]) -> None:
     assert "must be 0.01..10 s" in capsys.readouterr().err
 
 
+def test_a_port_in_use_is_refused_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        assert main(["view", "127.0.0.1:1", "--listen", f"127.0.0.1:{port}", "--duration", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"spinal view: cannot serve the live view on 127.0.0.1:{port}: the port is in use "
+        "(another live view, or another program, listens there); give another HOST:PORT"
+    )
+
+
 def test_no_daemon_yet_is_waited_for(capsys: pytest.CaptureFixture[str]) -> None:
     """A view started before its daemon waits for it (here, for a second) instead of failing."""
     assert main(["view", "127.0.0.1:1", "--listen", "127.0.0.1:0", "--duration", "1"]) == 0

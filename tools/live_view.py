@@ -146,6 +146,11 @@ class LiveView:
                 name="spinal", host=host, port=port, context=self._context
             )
         except Exception as exc:  # the SDK raises its own error types for a port in use or a bad host
+            if "in use" in str(exc):
+                raise ViewError(
+                    f"cannot serve the live view on {host}:{port}: the port is in use (another live view, "
+                    "or another program, listens there); give another HOST:PORT"
+                ) from None
             raise ViewError(f"cannot serve the live view on {host}:{port}: {exc}") from None
         status = threading.Thread(target=self._follow_status, name="view-status", daemon=True)
         status.start()
@@ -332,11 +337,11 @@ class ViewProcess:
         if found is None:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 process.wait(timeout=STOP_TIMEOUT_S)
-            reason = (process.stderr.read() if process.poll() is not None else "").strip().splitlines()
+            said = (process.stderr.read() if process.poll() is not None else "").strip().splitlines()
             cls(process, "").stop()
-            raise ViewError(
-                reason[-1] if reason else f"the live view did not start within {READY_TIMEOUT_S:g} s"
-            )
+            if not said:
+                raise ViewError(f"the live view did not start within {READY_TIMEOUT_S:g} s")
+            raise ViewError(said[-1].removeprefix("spinal view: "))
         for stream in (process.stdout, process.stderr):  # keep its pipes drained: it must never block
             threading.Thread(target=_relay, args=(stream,), name="view-relay", daemon=True).start()
         return cls(process, found.group(0))

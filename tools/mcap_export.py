@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import heapq
 import json
+import math
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -96,9 +97,22 @@ def events(tlm: Telemetry, rig_summary: Mapping[str, Any] | None) -> list[tuple[
     return [(t, level, text) for t, _, _, level, text in sorted(out)]
 
 
+def _strict(value: Any) -> Any:
+    """A header value with every non-finite float as None, so its JSON is strict."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    return value
+
+
 def _meta_record(tlm: Telemetry) -> dict[str, str]:
-    """The run's header as an MCAP metadata record (string values; nested ones as JSON)."""
-    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in tlm.meta.items()}
+    """The run's header as an MCAP metadata record (string values; nested ones as strict JSON)."""
+    return {
+        k: v if isinstance(v, str) else json.dumps(_strict(v), allow_nan=False) for k, v in tlm.meta.items()
+    }
 
 
 def _rig_stream(
