@@ -17,9 +17,11 @@ import logging
 import os
 import re
 import selectors
+import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -164,8 +166,9 @@ class LiveView:
 
     def close(self) -> None:
         self.stop_event.set()
+        end = time.monotonic() + CLIENT_TIMEOUT_S + 1.0  # a reader is at most one socket timeout away
         for t in self._threads:
-            t.join(timeout=CLIENT_TIMEOUT_S + 1.0)
+            t.join(timeout=max(0.0, end - time.monotonic()))
         if self._server is not None:
             self._server.stop()
             self._server = None
@@ -405,16 +408,17 @@ def cmd_view(args: argparse.Namespace) -> int:
     )
     sys.stdout.flush()
     stop = threading.Event()
-    with contextlib.suppress(ValueError):  # not the main thread (tests): Ctrl-C handling stays as it is
-        import signal
-
-        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    previous = None
+    with contextlib.suppress(ValueError):  # not on the main thread: SIGTERM handling stays as it is
+        previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
         stop.wait(args.duration or None)
     except KeyboardInterrupt:
         pass
     finally:
         view.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     rows = ", ".join(f"{f.name} {f.rows} rows" for f in view.feeds.values()) or "no rig (no daemon answered)"
     print(f"spinal view: served {rows}, {view.bytes_logged} bytes of messages")
     return 0
