@@ -122,6 +122,10 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  CAN log        {log['frames']} frames written to {log['path']}")
     for plot in s.get("plot") or []:
         lines.append(f"  plot           {plot}")
+    if s.get("mcap"):
+        lines.append(f"  mcap           {s['mcap']} (Foxglove, PlotJuggler: docs/live-view.md)")
+    if s.get("view"):
+        lines.append(f"  live view      {s['view']} (served while it ran)")
     for f in s.get("write_failures") or []:
         lines.append(_failure_line(f))
     return "\n".join(lines)
