@@ -254,7 +254,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if len(summary["rigs"]) > 1:
                 out = out.with_name(f"{out.stem}.{name}{out.suffix}")
             try:
-                plot_run(Path(path), out)
+                plot_run(Path(path), out, summary["rigs"][name].get("activations"))
             except OSError as exc:  # a full disk: said in the summary, like the records it could not hold
                 summary["write_failures"].append(
                     {"record": "plot", "file": str(out), "error": exc.strerror or str(exc)}

@@ -1,5 +1,6 @@
-"""Plot a run from its telemetry alone: the panels the rig put in the header (the finger's are seed
-000 Fig. 5: torques, tendon lengths, switch position), one line per named signal, the state shaded.
+"""Plot a run from its telemetry: the panels the rig put in the header (the finger's are seed 000
+Fig. 5: torques, tendon lengths, switch position), one line per named signal, each safety state shaded
+its own way, and a line at every policy activation (named from the run summary beside the file).
 """
 
 from __future__ import annotations
@@ -8,12 +9,22 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import matplotlib.patches
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
 from spinal.rt.telemetry import read_telemetry
+from spinal.tools.mcap_export import summary_beside
+
+# Telemetry's state codes (the supervisor's SafetyState) and how each is shaded; RUNNING is left clear.
+STATE_SHADES = {
+    0: ("IDLE", "0.88"),
+    1: ("ARMING", "#c6dbef"),
+    3: ("SAFE", "#fdd49e"),
+    4: ("ESTOP", "#f4a6a6"),
+}
 
 _SIGNAL_FIELDS = {
     "observed": "observed",
@@ -58,7 +69,37 @@ def default_panels(meta: dict[str, Any]) -> list[dict[str, Any]]:
     return panels
 
 
-def plot_run(telemetry: Path, out: Path) -> Path:
+def state_spans(t: np.ndarray, state: np.ndarray) -> list[tuple[int, float, float]]:
+    """(state code, start, end) for each stretch of one state, end being the next stretch's start."""
+    if not len(state):
+        return []
+    edges = np.flatnonzero(np.diff(state.astype(np.int16))) + 1
+    starts = np.concatenate(([0], edges))
+    ends = np.concatenate((edges, [len(state) - 1]))
+    return [(int(state[a]), float(t[a]), float(t[b])) for a, b in zip(starts, ends, strict=True)]
+
+
+def activation_marks(
+    t: np.ndarray, seq: np.ndarray, activations: list[dict[str, Any]] | None
+) -> list[tuple[float, str]]:
+    """(time, label) of every policy swap the rows show (policy_seq steps up), named from the summary's
+    activations where it is known: the telemetry itself counts swaps but cannot hold names."""
+    marks = []
+    for i in np.flatnonzero(np.diff(seq.astype(np.int64)) != 0) + 1:
+        n = int(seq[i])
+        a = activations[n] if activations and n < len(activations) else None
+        marks.append((float(t[i]), f"{a['name']} v{a['version']}" if a else f"policy #{n}"))
+    return marks
+
+
+def _title(meta: dict[str, Any], marks: list[tuple[float, str]]) -> str:
+    pol = meta["policy"]
+    head = f"{meta['rig']} ({meta.get('kind', '')}): {pol['name']} v{pol['version']} ({pol['kind']})"
+    return head + "".join(f" → {label} at {at:.2f} s" for at, label in marks)
+
+
+def plot_run(telemetry: Path, out: Path, activations: list[dict[str, Any]] | None = None) -> Path:
+    """`activations`: the run summary's for this rig; by default read from the `.stats.json` beside."""
     header, rows = read_telemetry(telemetry)
     meta = header["meta"]
     if "signals" not in meta:
@@ -68,7 +109,11 @@ def plot_run(telemetry: Path, out: Path) -> Path:
     panels = meta.get("plot") or default_panels(meta)
     t = (rows["t_ns"] - rows["t_ns"][0]) / 1e9 if len(rows) else np.zeros(0)
     fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=(8, 2.6 * len(panels)), squeeze=False)
-    running = rows["state"] == 2 if len(rows) else np.zeros(0, bool)
+    if activations is None:
+        summary = summary_beside(Path(telemetry)) or {}
+        activations = ((summary.get("rigs") or {}).get(meta["rig"]) or {}).get("activations")
+    spans = state_spans(t, rows["state"]) if len(rows) else []
+    marks = activation_marks(t, rows["policy_seq"], activations) if len(rows) else []
     for ax, panel in zip(axes[:, 0], panels, strict=True):
         series = _panel_series(meta, rows, panel)
         for label, values in series:
@@ -78,12 +123,23 @@ def plot_run(telemetry: Path, out: Path) -> Path:
         if len(series) > 1:
             ax.legend(ncol=min(len(series), 8), fontsize=8, loc="upper right")
         ax.set_ylabel(panel.get("label", panel["field"]))
-        if running.any() and not running.all():
-            ax.fill_between(t, 0, 1, where=~running, transform=ax.get_xaxis_transform(), color="0.9", lw=0)
-    axes[-1, 0].set_xlabel("time (s); shaded: not RUNNING")
-    pol = meta["policy"]
-    fig.suptitle(f"{meta['rig']} ({meta.get('kind', '')}): {pol['name']} v{pol['version']} ({pol['kind']})")
-    fig.tight_layout()
+        for code, a, b in spans:
+            if code in STATE_SHADES:
+                ax.axvspan(a, b, color=STATE_SHADES[code][1], lw=0, zorder=0)
+        for at, _label in marks:
+            ax.axvline(at, color="k", ls="--", lw=0.9)
+    top = axes[0, 0]
+    for at, label in marks:
+        top.annotate(label, (at, 1.0), xycoords=("data", "axes fraction"), rotation=90, va="top", fontsize=7)
+    shown = sorted({code for code, _a, _b in spans if code in STATE_SHADES})
+    if shown:
+        patches = [
+            matplotlib.patches.Patch(color=STATE_SHADES[c][1], label=STATE_SHADES[c][0]) for c in shown
+        ]
+        fig.legend(handles=patches, loc="lower center", ncol=len(patches), fontsize=8, frameon=False)
+    axes[-1, 0].set_xlabel("time (s); shaded: the safety state where not RUNNING; dashed: an activation")
+    fig.suptitle(_title(meta, marks), fontsize=10)
+    fig.tight_layout(rect=(0, 0.04 if shown else 0, 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)

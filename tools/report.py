@@ -44,6 +44,14 @@ def _rig_lines(name: str, r: dict[str, Any]) -> list[str]:
     ]
     if r.get("started_on"):
         lines.append(f"    started on   {r['started_on']}")
+    acts = r.get("activations") or []
+    if len(acts) > 1:  # the policy line is the last one; a swap's earlier policies go unnamed without these
+        lines.append(f"    activations  {len(acts)}:")
+        for a in acts:
+            lines.append(
+                f"      t={a['tick'] / r['rate_hz']:8.3f} s  {a['name']} v{a['version']} ({a['kind']}, "
+                f"sha256 {a['sha256'][:12]}…)"
+            )
     task = r["task"]
     if task.get("headline"):
         lines.append(f"    task         {task['headline']}")
