@@ -44,6 +44,14 @@ def _rig_lines(name: str, r: dict[str, Any]) -> list[str]:
     ]
     if r.get("started_on"):
         lines.append(f"    started on   {r['started_on']}")
+    acts = r.get("activations") or []
+    if len(acts) > 1:  # the policy line is the last one; a swap's earlier policies go unnamed without these
+        lines.append(f"    activations  {len(acts)}:")
+        for a in acts:
+            lines.append(
+                f"      t={a['tick'] / r['rate_hz']:8.3f} s  {a['name']} v{a['version']} ({a['kind']}, "
+                f"sha256 {a['sha256'][:12]}…)"
+            )
     task = r["task"]
     if task.get("headline"):
         lines.append(f"    task         {task['headline']}")
@@ -122,6 +130,10 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  CAN log        {log['frames']} frames written to {log['path']}")
     for plot in s.get("plot") or []:
         lines.append(f"  plot           {plot}")
+    if s.get("mcap"):
+        lines.append(f"  mcap           {s['mcap']} (Foxglove, PlotJuggler: docs/live-view.md)")
+    if s.get("view"):
+        lines.append(f"  live view      {s['view']} (served while it ran)")
     for f in s.get("write_failures") or []:
         lines.append(_failure_line(f))
     return "\n".join(lines)
