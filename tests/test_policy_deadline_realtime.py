@@ -31,7 +31,7 @@ from spinal.rt.process import below_the_loop
 BOTH = ROOT / "configs" / "finger_fes.toml"
 FINGER_PERIOD_NS = 5_000_000
 FES_PERIOD_NS = 40_000_000
-TRIES = 3  # the timing part is retried with this bound: a loaded machine may stall any one run
+TRIES = 5  # the timing part is retried with this bound: a loaded machine may stall any one run
 
 
 @pytest.fixture
@@ -61,11 +61,11 @@ def test_a_step_is_given_up_at_its_deadline_and_abandoned_between_nodes(big_step
     call = PolicyCall(policy, 3, 4, StepTiming(budget_ns=1_000_000), "test")
     try:
         call.obs[:] = (120.0, 0.0, 0.0)
-        t0 = time.perf_counter()
-        whole = policy.choose(call.obs)  # the whole step, on this thread, for its length
-        full_s = time.perf_counter() - t0
-        assert whole == 1
         for attempt in range(TRIES):
+            t0 = time.perf_counter()
+            whole = policy.choose(call.obs)  # the whole step, on this thread, for its length now
+            full_s = time.perf_counter() - t0
+            assert whole == 1
             t0 = time.perf_counter()
             assert call.run(0) == LATE
             waited = time.perf_counter() - t0

@@ -61,7 +61,7 @@ def test_table_means_by_target_and_variant() -> None:
             "case": {"name": name, "variant": variant, "config": "I"},
             "target": {"stiffness_n_per_cm": 5.0},
             "rig": rig,
-            "learning": {"wall_s": 1.0, "first_goal_episode": 3},
+            "learning": {"wall_s": 1.0, "first_goal_episode": 3, "plan_length": 4, "shortest_path": 3},
         }
 
     rows = evaluation.table(
