@@ -10,7 +10,7 @@ import pytest
 from fes_synthetic import small_surrogate
 from gymnasium.utils.env_checker import check_env
 
-from spinal.device_sim.rigs.fes_elbow.envs import FesTask, SurrogateEnv, SurrogateVecEnv
+from spinal.device_sim.rigs.fes_elbow.envs import FesTask, SurrogateEnv, SurrogateVecEnv, open_loop
 from spinal.tools.sysid.surrogate import extended_state, transitions, update_history
 
 
@@ -100,3 +100,21 @@ def test_transitions_pair_states_with_the_next_state() -> None:
     np.testing.assert_array_equal(y, states[1:])
     with pytest.raises(ValueError):
         transitions(states, np.array([1, 0]))
+
+
+def test_open_loop_is_the_environments_transition() -> None:
+    """Validation rolls the surrogate out through the environments' own step: the same states as the
+    vector environment (no delay, no brake) given the same start and actions."""
+    model = small_surrogate()
+    task = FesTask(start_noise_deg=0.0, horizon=30)
+    env = SurrogateVecEnv(model, task, num_envs=5)
+    obs, _ = env.reset(seed=0)
+    actions = np.random.default_rng(7).integers(0, 3, size=(5, 30))
+    states = [obs.astype(np.float64)]
+    for t in range(30):
+        obs, _, _, _, info = env.step(actions[:, t])
+        states.append(info["final_state"] if t == 29 else env._batch.state.copy())
+    rolled = open_loop(model, np.tile([92.0, 0.0, 0.0], (5, 1)), actions)
+    np.testing.assert_array_equal(rolled, np.stack(states, axis=1))
+    with pytest.raises(ValueError, match="need start"):
+        open_loop(model, np.zeros((4, 3)), actions)

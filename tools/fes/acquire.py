@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from spinal.device_sim.episode import run_episode
+from spinal.device_sim.rigs.fes_elbow.subjects import subject_by_number
 from spinal.firmware_host.config import DaemonConfig
 from spinal.policies.bundle import Manifest, pack_bundle
 from spinal.policies.fes_signals import ACTIONS, CHANNELS, OBSERVATIONS, RATE_HZ, RIG
@@ -143,8 +144,6 @@ def acquire(
     spec = fes_spec(cfg)
     s = spec.subject
     currents = {ch: float(s[f"{ch}_current_max_ma"]) for ch in CHANNELS}
-    from spinal.device_sim.rigs.fes_elbow.subjects import subject_by_number
-
     width = subject_by_number(subject).pulse_width_us
     seeds = np.random.SeedSequence([protocol.seed, subject]).generate_state(
         2 * protocol.repetitions, np.uint64
@@ -174,3 +173,48 @@ def acquire(
         if progress is not None:
             progress(j + 1, n)
     return Acquisition(subject, protocol, states, codes, pulses, time.perf_counter() - start)
+
+
+@dataclass(frozen=True)
+class RateStepConfig:
+    """The surrogate's step probe: the pulse rate stepped from 0 to every tick on one channel."""
+
+    steps: int = 50
+    repetitions: int = 10
+    margin_deg: float = 5.0
+    seed: int = 0
+
+
+def rate_step(
+    config: DaemonConfig, subject: int, channel: str, probe: RateStepConfig = RateStepConfig()
+) -> tuple[np.ndarray, np.ndarray]:
+    """Seed 003 II-D.1's step in the surrogate's own input: from the relaxed arm, a pulse on `channel` at
+    the subject's current and width on every tick (the action the policies take), `repetitions` times.
+    States on the arm's time (repetitions, steps + 1, 3) and the delivered codes, as `acquire` records
+    them (a pulse withheld at the range margin is a 0)."""
+    if channel not in CHANNELS:
+        raise ValueError(f"channel must be one of {CHANNELS}")
+    cfg = acquisition_rig(config, subject)
+    spec = fes_spec(cfg)
+    payload = PulseTrainPayload(
+        seed=0,
+        steps=probe.steps,
+        channels=(channel,),
+        current_ma={channel: float(spec.subject[f"{channel}_current_max_ma"])},
+        pulse_width_us={channel: subject_by_number(subject).pulse_width_us},
+        segment_steps=(probe.steps, probe.steps),
+        probability=(1.0, 1.0),
+        margin_deg=probe.margin_deg,
+        range_deg=(float(spec.safety["angle_min_deg"]), float(spec.safety["angle_max_deg"])),
+    )
+    seeds = np.random.SeedSequence([probe.seed, subject, 11, CHANNELS.index(channel)]).generate_state(
+        probe.repetitions, np.uint64
+    )
+    states = np.empty((probe.repetitions, probe.steps + 1, 3))
+    codes = np.empty((probe.repetitions, probe.steps), dtype=np.int64)
+    d = OBSERVATION_DELAY
+    for k in range(probe.repetitions):
+        rep = run_train(cfg, payload, int(seeds[k] >> np.uint64(1)), f"rate-step-s{subject}-{channel}-{k}")
+        states[k] = rep.readings[d : d + probe.steps + 1]
+        codes[k] = rep.codes[: probe.steps]
+    return states, codes

@@ -2,6 +2,7 @@
 
 DIR/s{N}/acquisition.npz   states (repetitions, steps + 1, 3) and codes (repetitions, steps)
 DIR/s{N}/acquisition.json  the protocol, the samples, the range covered
+DIR/s{N}/rate_step_{channel}.npz  the surrogate's step probe: states and codes per repetition
 DIR/s{N}/surrogate.msgpack the ANN surrogate with its normalisation (`Surrogate.save`)
 DIR/s{N}/surrogate.json    its held-out MSE per output next to the paper's
 DIR/s{N}/step_{channel}.npz / .json  the step responses and their IV model
@@ -60,13 +61,34 @@ def save_acquisition(root: Path, acq: Acquisition) -> Path:
     return write_json(d / "acquisition.json", acq.record())
 
 
-def load_acquisition(root: Path, subject: int) -> Acquisition:
+def load_acquisition(root: Path, subject: int) -> Acquisition | None:
+    """The subject's stored acquisition, or None where there is none."""
     d = subject_dir(root, subject)
+    if not (d / "acquisition.npz").is_file():
+        return None
     record = read_json(d / "acquisition.json")
     protocol = record["protocol"]
     config = AcquisitionConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in protocol.items()})
     with np.load(d / "acquisition.npz") as data:
         return Acquisition(subject, config, data["states"], data["codes"], dict(record.get("pulses", {})))
+
+
+def save_rate_step(
+    root: Path, subject: int, channel: str, states: np.ndarray, codes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    d = subject_dir(root, subject)
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / f"rate_step_{channel}.npz", "wb") as f:
+        np.savez_compressed(f, states=states, codes=codes)
+    return states, codes
+
+
+def load_rate_step(root: Path, subject: int, channel: str) -> tuple[np.ndarray, np.ndarray] | None:
+    path = subject_dir(root, subject) / f"rate_step_{channel}.npz"
+    if not path.is_file():
+        return None
+    with np.load(path) as data:
+        return data["states"], data["codes"]
 
 
 def save_surrogate(root: Path, subject: int, surrogate: Surrogate, extra: dict[str, Any]) -> Path:
@@ -79,6 +101,7 @@ def save_surrogate(root: Path, subject: int, surrogate: Surrogate, extra: dict[s
             "heldout_mse_scaled": surrogate.heldout_mse_scaled,
             "paper_mse": PAPER_MSE,
             "heldout_mse_physical": surrogate.heldout_mse,
+            "heldout_rollout": surrogate.heldout_rollout,
             "scaling": "z-scored with the training data's mean and standard deviation "
             "(saved with the weights)",
             "config": surrogate.config,

@@ -4,11 +4,21 @@ One hidden layer of 13 tanh units, mean squared error, Adam (the papers used Ker
 Inputs and outputs are z-scored with the training data's statistics, which are saved with the weights;
 the numpy forward pass folds them into the weights so a batch of rollouts costs two matrix products.
 
+What the network's output is (`SurrogateConfig.target`): the papers' Eq. 4 literally, the next state
+("absolute"), or the increment s_{n+1} − s_n added to the present state ("increment", the default).
+Both are trained on the same data with the same loss; both give s_{n+1}. They differ in what a small
+network gets wrong: the absolute form has to reproduce φ (spread over 130°) through 13 tanh units,
+and its one-step error, tiny against that spread, is a bias towards the data's mean angle that adds up
+over a rollout: large movements shrink. The increment form's error is a share of the movement itself.
+`rollout` and `rollout_error` measure this where PPO meets it, open loop over the training horizon.
+
 File format (msgpack, arrays as `spinal.policies.arrays` maps, nothing pickled):
-`{"format": "spinal-fes-surrogate", "version": 1, "inputs": [names], "outputs": [names],
-"w1": (8, 13), "b1": (13,), "w2": (13, 3), "b2": (3,), "in_mean", "in_std", "out_mean", "out_std",
-"config": {SurrogateConfig}, "heldout_mse": {name: float}, "heldout_mse_scaled": {name: float},
-"data_sha256": hex}`; `w1`/`w2` act on the z-scored data (x_scaled @ w1 + b1).
+`{"format": "spinal-fes-surrogate", "version": 2, "inputs": [names], "outputs": [names],
+"target": "increment" | "absolute", "w1": (8, 13), "b1": (13,), "w2": (13, 3), "b2": (3,), "in_mean",
+"in_std", "out_mean", "out_std", "config": {SurrogateConfig}, "heldout_mse": {name: float},
+"heldout_mse_scaled": {name: float}, "data_sha256": hex}`; `w1`/`w2` act on the z-scored data
+(x_scaled @ w1 + b1), `out_mean`/`out_std` scale what the network outputs (the increment or the next
+state). Version 1 files (no "target") are the absolute form.
 """
 
 from __future__ import annotations
@@ -16,7 +26,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import msgpack
 import numpy as np
@@ -25,7 +35,8 @@ from spinal.policies.arrays import decode_array, encode_array
 from spinal.policies.bundle import atomic_write
 
 FORMAT = "spinal-fes-surrogate"
-VERSION = 1
+VERSION = 2
+TARGETS = ("increment", "absolute")
 STATE = ("phi_deg", "phidot_deg_s", "phiddot_deg_s2")
 HISTORY = ("h1", "h2", "h1_prime", "h2_prime")
 INPUTS: tuple[str, ...] = (*STATE, *HISTORY, "action")
@@ -89,13 +100,20 @@ def transitions(
 
 @dataclass(frozen=True)
 class SurrogateConfig:
-    """Training hyperparameters; the layer sizes are the papers'."""
+    """Training hyperparameters; the layer sizes are the papers'. The `rollout_*` ones are the open-loop
+    refinement of `fit_surrogate` (beyond the papers, which fit one step only); `train_surrogate`, the
+    one-step fit, does not use them."""
 
     hidden: int = 13
+    target: Literal["increment", "absolute"] = "increment"
     learning_rate: float = 1e-2
     epochs: int = 60
     batch_size: int = 512
     holdout: float = 0.2
+    rollout_epochs: int = 100
+    rollout_learning_rate: float = 1e-3
+    rollout_batch: int = 32
+    rollout_weights: tuple[float, float, float] = (1.0, 0.1, 0.0)
     seed: int = 0
 
 
@@ -111,21 +129,29 @@ class Surrogate:
     in_std: np.ndarray
     out_mean: np.ndarray
     out_std: np.ndarray
+    target: str = "increment"
     config: dict[str, Any] = field(default_factory=dict)
     heldout_mse: dict[str, float] = field(default_factory=dict)
     heldout_mse_scaled: dict[str, float] = field(default_factory=dict)
+    heldout_rollout: dict[str, Any] = field(default_factory=dict)
     data_sha256: str = ""
 
     def __post_init__(self) -> None:
+        if self.target not in TARGETS:
+            raise ValueError(f"surrogate target {self.target!r} is not one of {TARGETS}")
         # Fold the scaling into the weights: y = tanh(x W1' + b1') W2' + b2' on physical units.
         self._w1 = self.w1 / self.in_std[:, None]
         self._b1 = self.b1 - (self.in_mean / self.in_std) @ self.w1
         self._w2 = self.w2 * self.out_std[None, :]
         self._b2 = self.b2 * self.out_std + self.out_mean
+        self._increment = self.target == "increment"
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         """Next states (N, 3) for inputs (N, 8) in physical units."""
-        return np.tanh(x @ self._w1 + self._b1) @ self._w2 + self._b2
+        out = np.tanh(x @ self._w1 + self._b1) @ self._w2 + self._b2
+        if self._increment:
+            out += x[:, : len(STATE)]
+        return out
 
     def to_bytes(self) -> bytes:
         arrays = ("w1", "b1", "w2", "b2", "in_mean", "in_std", "out_mean", "out_std")
@@ -134,12 +160,14 @@ class Surrogate:
             "version": VERSION,
             "inputs": list(INPUTS),
             "outputs": list(OUTPUTS),
+            "target": self.target,
         }
         doc.update({k: encode_array(np.asarray(getattr(self, k), dtype=np.float64)) for k in arrays})
         doc.update(
             config=self.config,
             heldout_mse=self.heldout_mse,
             heldout_mse_scaled=self.heldout_mse_scaled,
+            heldout_rollout=self.heldout_rollout,
             data_sha256=self.data_sha256,
         )
         return msgpack.packb(doc, use_bin_type=True)
@@ -147,8 +175,8 @@ class Surrogate:
     @staticmethod
     def from_bytes(data: bytes) -> Surrogate:
         doc = msgpack.unpackb(data, raw=False)
-        if not isinstance(doc, dict) or doc.get("format") != FORMAT or doc.get("version") != VERSION:
-            raise ValueError(f"not a {FORMAT} version {VERSION} file")
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT or doc.get("version") not in (1, VERSION):
+            raise ValueError(f"not a {FORMAT} version 1 or {VERSION} file")
         if tuple(doc.get("inputs", ())) != INPUTS or tuple(doc.get("outputs", ())) != OUTPUTS:
             raise ValueError(
                 f"surrogate signals {doc.get('inputs')} → {doc.get('outputs')} are not {INPUTS} → {OUTPUTS}"
@@ -159,9 +187,11 @@ class Surrogate:
         }
         return Surrogate(
             **arrays,
+            target=str(doc.get("target", "absolute")),
             config=dict(doc.get("config", {})),
             heldout_mse={str(k): float(v) for k, v in dict(doc.get("heldout_mse", {})).items()},
             heldout_mse_scaled={str(k): float(v) for k, v in dict(doc.get("heldout_mse_scaled", {})).items()},
+            heldout_rollout=dict(doc.get("heldout_rollout", {})),
             data_sha256=str(doc.get("data_sha256", "")),
         )
 
@@ -181,24 +211,93 @@ def data_hash(x: np.ndarray, y: np.ndarray) -> str:
 
 
 def train_surrogate(x: np.ndarray, y: np.ndarray, config: SurrogateConfig = SurrogateConfig()) -> Surrogate:
-    """Fit on the first (1 − holdout) of the samples in time order; score the MSE per output on the rest."""
+    """The papers' one-step fit: on the first (1 − holdout) of the samples in time order; the MSE per
+    output scored on the rest."""
     from spinal.tools.train.threads import single_thread
 
+    x, y = _checked(x, y)
+    split = round(x.shape[0] * (1.0 - config.holdout))
     with single_thread():
-        return _train(x, y, config)
+        return _train(x[:split], y[:split], x[split:], y[split:], config, data_hash(x, y))
 
 
-def _train(x: np.ndarray, y: np.ndarray, config: SurrogateConfig) -> Surrogate:
-    import torch
+def fit_surrogate(
+    states: np.ndarray, codes: np.ndarray, config: SurrogateConfig = SurrogateConfig()
+) -> Surrogate:
+    """Repetitions in, surrogate out: the one-step fit on the first (1 − holdout) of the repetitions,
+    then (`rollout_epochs` > 0) the open-loop refinement on the same ones, and on the held-out rest the
+    one-step MSE and the open-loop error over the whole repetition (`rollout_error`).
 
+    `states` (repetitions, T + 1, 3) and `codes` (repetitions, T), each repetition from rest with
+    h = h′ = 0, as the acquisition records them and the environments run them. The refinement minimises
+    the error of the surrogate's own rollout from each repetition's start under its recorded actions
+    (the output-error fit of system identification, where the one-step fit is the equation-error one):
+    Σ_t Σ_k w_k² (ŝ_k(t) − s_k(t))², w = `rollout_weights` per [φ, φ̇, φ̈] in physical units, through
+    the same clipped transition the environments step, by Adam over minibatches of repetitions.
+    """
+    from spinal.tools.train.threads import single_thread
+
+    states = np.asarray(states, dtype=np.float64)
+    codes = np.asarray(codes, dtype=np.int64)
+    if states.ndim != 3 or codes.ndim != 2 or states.shape != (codes.shape[0], codes.shape[1] + 1, 3):
+        raise ValueError(f"need states (R, T + 1, 3) and codes (R, T), got {states.shape} and {codes.shape}")
+    n_train = round(codes.shape[0] * (1.0 - config.holdout))
+    if config.holdout > 0.0 and codes.shape[0] > 1:
+        n_train = min(n_train, codes.shape[0] - 1)  # at least one repetition held out
+    pairs = [transitions(s, a) for s, a in zip(states, codes, strict=True)]
+    x = np.concatenate([p[0] for p in pairs])
+    y = np.concatenate([p[1] for p in pairs])
+    split = n_train * codes.shape[1]
+    with single_thread():
+        model = _train(x[:split], y[:split], x[split:], y[split:], config, data_hash(x, y))
+        if config.rollout_epochs > 0:
+            model = _refine(model, states[:n_train], codes[:n_train], config)
+            _score(model, y[:split], x[split:], y[split:])
+    if n_train < codes.shape[0]:
+        model.heldout_rollout = rollout_error(model, states[n_train:], codes[n_train:])
+    return model
+
+
+def rollout_error(model: Surrogate, states: np.ndarray, codes: np.ndarray) -> dict[str, Any]:
+    """The surrogate open loop against recorded repetitions: from each one's first state with its actions
+    (the environments' transition, `envs.open_loop`), the RMSE of φ and φ̇ over every tick after the
+    start, the mean signed error at the last tick, and the mean displacement (last − first angle) of the
+    rig and of the surrogate."""
+    from spinal.device_sim.rigs.fes_elbow.envs import open_loop
+
+    states = np.asarray(states, dtype=np.float64)
+    pred = open_loop(model, states[:, 0], codes)
+    err = pred[:, 1:] - states[:, 1:]
+    return {
+        "repetitions": int(states.shape[0]),
+        "horizon": int(codes.shape[1]),
+        "phi_rmse_deg": float(np.sqrt((err[..., 0] ** 2).mean())),
+        "phidot_rmse_deg_s": float(np.sqrt((err[..., 1] ** 2).mean())),
+        "final_error_mean_deg": float(err[:, -1, 0].mean()),
+        "displacement_rig_deg": float((states[:, -1, 0] - states[:, 0, 0]).mean()),
+        "displacement_surrogate_deg": float((pred[:, -1, 0] - pred[:, 0, 0]).mean()),
+    }
+
+
+def _checked(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != len(INPUTS) or y.shape != (x.shape[0], len(OUTPUTS)):
         raise ValueError(f"need X (N, {len(INPUTS)}) and Y (N, {len(OUTPUTS)}), got {x.shape} and {y.shape}")
-    split = round(x.shape[0] * (1.0 - config.holdout))
-    xt, yt, xv, yv = x[:split], y[:split], x[split:], y[split:]
+    return x, y
+
+
+def _train(
+    xt: np.ndarray, yt: np.ndarray, xv: np.ndarray, yv: np.ndarray, config: SurrogateConfig, sha256: str
+) -> Surrogate:
+    import torch
+
+    if config.target not in TARGETS:
+        raise ValueError(f"surrogate target {config.target!r} is not one of {TARGETS}")
+    # What the network learns: the next state, or its change from the present one.
+    out = yt - xt[:, : len(STATE)] if config.target == "increment" else yt
     in_mean, in_std = xt.mean(0), np.maximum(xt.std(0), 1e-8)
-    out_mean, out_std = yt.mean(0), np.maximum(yt.std(0), 1e-8)
+    out_mean, out_std = out.mean(0), np.maximum(out.std(0), 1e-8)
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
@@ -209,7 +308,7 @@ def _train(x: np.ndarray, y: np.ndarray, config: SurrogateConfig) -> Surrogate:
         ).double()
     gen = torch.Generator().manual_seed(config.seed)
     xs = torch.from_numpy((xt - in_mean) / in_std)
-    ys = torch.from_numpy((yt - out_mean) / out_std)
+    ys = torch.from_numpy((out - out_mean) / out_std)
     opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     loss_fn = torch.nn.MSELoss()
     for _ in range(config.epochs):
@@ -230,12 +329,73 @@ def _train(x: np.ndarray, y: np.ndarray, config: SurrogateConfig) -> Surrogate:
         in_std=in_std,
         out_mean=out_mean,
         out_std=out_std,
-        config=asdict(config),
-        data_sha256=data_hash(x, y),
+        target=config.target,
+        config={k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()},  # as stored
+        data_sha256=sha256,
     )
-    if xv.shape[0]:
-        err = model.predict(xv) - yv
-        mse = (err**2).mean(0)
-        model.heldout_mse = {k: float(v) for k, v in zip(OUTPUTS, mse, strict=True)}
-        model.heldout_mse_scaled = {k: float(v) for k, v in zip(OUTPUTS, mse / out_std**2, strict=True)}
+    _score(model, yt, xv, yv)
     return model
+
+
+def _score(model: Surrogate, yt: np.ndarray, xv: np.ndarray, yv: np.ndarray) -> None:
+    """The held-out one-step MSE per output on the next state, also scaled by the next state's spread in
+    the training data (in either form, so both forms and the papers' figure are on one scale)."""
+    if not xv.shape[0]:
+        return
+    mse = ((model.predict(xv) - yv) ** 2).mean(0)
+    spread = np.maximum(yt.std(0), 1e-8)
+    model.heldout_mse = {k: float(v) for k, v in zip(OUTPUTS, mse, strict=True)}
+    model.heldout_mse_scaled = {k: float(v) for k, v in zip(OUTPUTS, mse / spread**2, strict=True)}
+
+
+def _refine(model: Surrogate, states: np.ndarray, codes: np.ndarray, config: SurrogateConfig) -> Surrogate:
+    """The open-loop refinement of `fit_surrogate`, from the one-step fit's weights (the scaling is kept)."""
+    import torch
+
+    from spinal.device_sim.rigs.fes_elbow.envs import _HIGH, _LOW
+
+    n, steps = codes.shape
+    history = np.zeros((steps, n, 4))  # h, h′ after each action: they depend on the actions only
+    h, running = np.zeros((n, 4)), np.zeros(n)
+    for t in range(steps):
+        update_history(h, running, codes[:, t])
+        history[t] = h
+    inputs = torch.from_numpy(np.concatenate([history, codes.T[..., None].astype(np.float64)], axis=2))
+    target = torch.from_numpy(np.ascontiguousarray(states.transpose(1, 0, 2)))  # (T + 1, n, 3)
+    weights = torch.tensor(config.rollout_weights, dtype=torch.float64)
+    in_mean, in_std = torch.from_numpy(model.in_mean), torch.from_numpy(model.in_std)
+    out_mean, out_std = torch.from_numpy(model.out_mean), torch.from_numpy(model.out_std)
+    low, high = torch.from_numpy(_LOW), torch.from_numpy(_HIGH)
+    params = [torch.tensor(getattr(model, k), requires_grad=True) for k in ("w1", "b1", "w2", "b2")]
+    w1, b1, w2, b2 = params
+    increment = model.target == "increment"
+    opt = torch.optim.Adam(params, lr=config.rollout_learning_rate)
+    gen = torch.Generator().manual_seed(config.seed)
+    for _ in range(config.rollout_epochs):
+        order = torch.randperm(n, generator=gen)
+        for start in range(0, n, config.rollout_batch):
+            idx = order[start : start + config.rollout_batch]
+            s = target[0, idx]
+            loss = torch.zeros((), dtype=torch.float64)
+            for t in range(steps):
+                x = torch.cat([s, inputs[t, idx]], dim=1)
+                out = (torch.tanh(((x - in_mean) / in_std) @ w1 + b1) @ w2 + b2) * out_std + out_mean
+                s = torch.minimum(torch.maximum(s + out if increment else out, low), high)
+                loss = loss + (((s - target[t + 1, idx]) * weights) ** 2).sum(1).mean()
+            opt.zero_grad(set_to_none=True)
+            (loss / steps).backward()
+            opt.step()
+    w1_, b1_, w2_, b2_ = (p.detach().numpy().copy() for p in params)
+    return Surrogate(
+        w1=w1_,
+        b1=b1_,
+        w2=w2_,
+        b2=b2_,
+        in_mean=model.in_mean,
+        in_std=model.in_std,
+        out_mean=model.out_mean,
+        out_std=model.out_std,
+        target=model.target,
+        config=model.config,
+        data_sha256=model.data_sha256,
+    )

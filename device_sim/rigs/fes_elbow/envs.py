@@ -9,7 +9,8 @@ period; the reward is on the state the action produced). With `brake_band_deg` t
 repetition on the rig does: once the observed angle is within the band of the target with the observed
 speed below `brake_velocity_deg_s`, stimulation stops and the elbow brake holds the arm where it is for
 the rest of the episode (the reward goes on, on the held angle). `SurrogateVecEnv` steps a whole batch of
-episodes in one numpy call per step; `SurrogateEnv` is one episode.
+episodes in one numpy call per step; `SurrogateEnv` is one episode. `open_loop` runs the same
+transition on recorded action sequences, which is how the surrogates are validated.
 """
 
 from __future__ import annotations
@@ -178,3 +179,21 @@ class SurrogateVecEnv(VectorEnv):
 def observation_scale(surrogate: Surrogate) -> tuple[np.ndarray, np.ndarray]:
     """Mean and spread of [φ, φ̇, φ̈] in the surrogate's training data: the policies' input normalisation."""
     return surrogate.in_mean[:3].copy(), surrogate.in_std[:3].copy()
+
+
+def open_loop(surrogate: Surrogate, start: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """The environments' own transition, open loop: from each start state (n, 3) with h = h′ = 0, the
+    actions (n, T) applied in turn, no brake and no delay. Returns the states (n, T + 1, 3), start first."""
+    start = np.asarray(start, dtype=np.float64)
+    actions = np.asarray(actions, dtype=np.int64)
+    if actions.ndim != 2 or start.shape != (actions.shape[0], 3):
+        raise ValueError(f"need start (n, 3) and actions (n, T), got {start.shape} and {actions.shape}")
+    n, steps = actions.shape
+    batch = _SurrogateBatch(surrogate, FesTask(horizon=max(steps, 1), start_noise_deg=0.0), n)
+    batch.state = start.copy()
+    out = np.empty((n, steps + 1, 3))
+    out[:, 0] = start
+    for t in range(steps):
+        batch.step(actions[:, t])
+        out[:, t + 1] = batch.state
+    return out
