@@ -44,7 +44,10 @@ def test_folded_forward_is_the_scaled_network() -> None:
     m = small_surrogate()
     x = np.random.default_rng(1).standard_normal((5, 8)) * m.in_std + m.in_mean
     by_hand = np.tanh(((x - m.in_mean) / m.in_std) @ m.w1 + m.b1) @ m.w2 + m.b2
-    np.testing.assert_allclose(m.predict(x), by_hand * m.out_std + m.out_mean, rtol=1e-10, atol=1e-9)
+    present = x[:, :3] if m.target == "increment" else 0.0
+    np.testing.assert_allclose(
+        m.predict(x), by_hand * m.out_std + m.out_mean + present, rtol=1e-10, atol=1e-9
+    )
     assert m.w1.shape == (8, 13) and m.w2.shape == (13, 3)  # the papers' 13 tanh units
 
 
