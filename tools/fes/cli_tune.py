@@ -19,11 +19,11 @@ def add_tune_parser(sub: Any) -> None:
         "pid",
         help="identify (IV, ARX 2-1) and tune seed 003's incremental PID for the FES tasks",
         description="Per task: G(z⁻¹) = b₁z⁻¹/(1 + a₁z⁻¹ + a₂z⁻²) from the agonist's step response "
-        "(ū = 400 µs, "
-        "50 steps, 10 repetitions averaged) by instrumental variables, then the gains of Eq. 5 that give a "
-        "stable loop without overshoot (simulated as the executor runs it, clipped at the width cap) that "
-        "settles into the rig's 2° band in time, with the largest phase margin. Writes DIR/fes_pid_TASK.spol "
-        "and .json.",
+        "(ū = 400 µs, 50 steps, 10 repetitions averaged) by instrumental variables, then the gains of Eq. 5 "
+        "that give the fastest linear loop (least IAE) with at least the phase margin asked (60° by "
+        "default, as MATLAB's pidtune aims at) and 6 dB gain margin, no overshoot, and no more pulse width "
+        "than the 500 µs cap for the task's step from rest, all on the unclipped loop. Writes "
+        "DIR/fes_pid_TASK.spol and .json.",
     )
     add_common(p, "out/fes/policies", "subject whose tasks to tune")
     p.add_argument("--task", action="append", metavar="NAME", help="only this task, e.g. s4-low (repeatable)")
@@ -33,7 +33,9 @@ def add_tune_parser(sub: Any) -> None:
         metavar="DIR",
         help="`spinal sysid fes --out` directory with the step responses (probed now where missing)",
     )
-    p.add_argument("--settle", type=float, default=1.2, help="settling time asked of the nominal loop (s)")
+    p.add_argument(
+        "--phase-margin", type=float, default=60.0, help="phase-margin floor of the linear loop (°)"
+    )
     add_upload(p)
     p.set_defaults(func=cmd_tune_pid)
 
@@ -68,7 +70,7 @@ def cmd_tune_pid(args: argparse.Namespace) -> int:
                     )
                     store.save_step(root, resp)
                     responses[key] = resp
-            model, tuning, cfg, data = tuned_pid(responses[key], t, tuning_config(t, args.settle))
+            model, tuning, cfg, data = tuned_pid(responses[key], t, tuning_config(t, args.phase_margin))
             path = out / f"fes_pid_{t.name}.spol"
             atomic_write(path, data)
             store.write_json(
@@ -83,7 +85,8 @@ def cmd_tune_pid(args: argparse.Namespace) -> int:
             written.append(path)
             print(
                 f"{t.name}: kP {tuning.kp:.3g}, kI {tuning.ki:.3g}, kD {tuning.kd:.3g} µs/°, phase margin "
-                f"{tuning.phase_margin_deg:.0f}°, nominal settling {tuning.settling_s:.2f} s → {path}"
+                f"{tuning.phase_margin_deg:.0f}°, nominal settling {tuning.settling_s:.2f} s, limited by "
+                f"{', '.join(tuning.limited_by)} → {path}"
             )
             bar.advance(task_bar)
     if args.upload:

@@ -116,14 +116,16 @@ def probe(
 BRAKE_BAND_DEG = 2.0
 
 
-def tuning_config(task: Task, settle_max_s: float = 1.2, pulse_width_max_us: float = 500.0) -> PidTuneConfig:
-    """The design for one task: its step from rest as the reference, simulated as the executor runs it
-    (clipped at the width cap), "no overshoot" on the nominal loop, and settled once inside the brake's 2°."""
+def tuning_config(
+    task: Task, phase_margin_min_deg: float = 60.0, pulse_width_max_us: float = 500.0
+) -> PidTuneConfig:
+    """The design for one task: the linear loop with the phase-margin floor (MATLAB's `pidtune` default,
+    60°), no overshoot, and the pulse width its step from rest asks within the cap; settling reported
+    into the brake's 2° band."""
     step = abs(task.target_deg - task.rest_deg)
     return PidTuneConfig(
-        settle_max_s=settle_max_s,
+        phase_margin_min_deg=phase_margin_min_deg,
         settle_band=min(BRAKE_BAND_DEG / step, 0.5),
-        saturate=True,
         reference_step_deg=step,
         pulse_width_max_us=pulse_width_max_us,
     )
