@@ -39,7 +39,7 @@ def _rl_file() -> bytes:
 
 def _pid_file() -> bytes:
     plant = ArxModel(b1=0.001, a1=-1.92, a2=0.93)
-    tuning = PidTuning(22.0, 1.25, 40.0, 45.0, 20.0, 0.4, 0.0, 1.0, 500.0, (), True)
+    tuning = PidTuning(22.0, 1.25, 40.0, 45.0, 20.0, 0.4, 0.0, 1.0, 500.0, (), ("phase margin",))
     return pid_policy_file(plant, tuning, PidTuneConfig(), 120.0, {"triceps": 9.0}, ("triceps",), "pid")
 
 
