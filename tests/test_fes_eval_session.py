@@ -1,5 +1,6 @@
 """The testing session on one subject × one target × two repetitions through the daemon, its measures
-recomputed by hand from the trajectories, the mixed model on data with a known effect, and the report."""
+recomputed by hand from the trajectories, the subject's fatigue carried from one repetition to the next,
+the mixed model on data with a known effect, and the report."""
 
 from __future__ import annotations
 
@@ -10,11 +11,12 @@ import pytest
 import torch
 from torch import nn
 
+from spinal.device_sim.rigs.fes_elbow.plant import FesArmPlant
 from spinal.tools.evaluate import fes_metrics
 from spinal.tools.export.onnx_export import fes_discrete_policy, softmax_policy, to_onnx
 from spinal.tools.fes import report, stats
-from spinal.tools.fes.session import run_task
-from spinal.tools.fes.tasks import base_config, task_by_name
+from spinal.tools.fes.session import Protocol, repetition_seed, run_session, run_task, trial
+from spinal.tools.fes.tasks import base_config, task_by_name, task_config
 from spinal.tools.sysid.arx_iv import ArxModel
 from spinal.tools.tune.pid_tune import PidTuneConfig, PidTuning, pid_policy_file
 
@@ -75,6 +77,60 @@ def test_measures_by_hand_from_the_trajectories(results) -> None:
     assert [t.phi[0] for t in rl.trials] == [t.phi[0] for t in pid.trials]
     assert rl.trials[0].phi[0] != rl.trials[1].phi[0]
     assert sum(rl.trials[0].codes) > 0 and set(rl.trials[0].codes) <= {0, 2}
+
+
+def test_fatigue_is_carried_and_recovers_by_the_plants_own_rule() -> None:
+    """A fitness left by one repetition, after a rest, is 1 − (1 − f)·e^(−rest/τ_recovery) at the next one's
+    start, and a pulse then recruits that share of what it would rested (same seed: same gain draw)."""
+    rested, tired = FesArmPlant(1, seed=4), FesArmPlant(1, seed=4)
+    tau = rested.subject.triceps.recovery_tau_s
+    tired.carry_fatigue({"triceps": 0.6}, rest_s=30.0)
+    expected = 1.0 - 0.4 * math.exp(-30.0 / tau)
+    assert tired.fitness("triceps") == pytest.approx(expected, rel=1e-12)
+    assert tired.fitness("biceps") == rested.fitness("biceps") == 1.0
+    for plant in (rested, tired):
+        plant.step(10)
+    at_pulse = tired.fitness("triceps")  # recovered a little further over the 10 steps
+    assert at_pulse == pytest.approx(1.0 - 0.4 * math.exp(-(30.0 + 10 * tired.timestep_s) / tau), rel=1e-12)
+    for plant in (rested, tired):
+        plant.pulse("triceps", 9.0, 400.0)
+    a, b = rested.muscles["triceps"]._twitch[0], tired.muscles["triceps"]._twitch[0]
+    assert b / a == pytest.approx(at_pulse, rel=1e-9)
+    tired.step(1)
+    with pytest.raises(RuntimeError, match="before it starts"):
+        tired.carry_fatigue({"triceps": 0.6}, 0.0)
+
+
+def test_repetitions_run_on_one_subject_whose_fatigue_builds() -> None:
+    """The PID stimulates every tick: over three repetitions 10 s apart the triceps' fitness at each start
+    falls; with an endless rest between them every repetition starts rested again."""
+    config = base_config()
+    tired = run_task(config, TASK, "PID", _pid_file(), 3, seed=3, rest_s=10.0)
+    fitness = [t.agonist_fitness for t in tired.trials]
+    assert fitness[0] == 1.0 and fitness[2] < fitness[1] < 1.0
+    assert tired.fitness_end["triceps"] < fitness[2] and tired.fitness_end["biceps"] == 1.0
+    fresh = run_task(config, TASK, "PID", _pid_file(), 3, seed=3, rest_s=1e6)
+    assert [t.agonist_fitness for t in fresh.trials] == pytest.approx([1.0] * 3, abs=1e-12)
+    # The same relaxed arms and gain draws, so only fatigue tells them apart; fully rested, a repetition is
+    # the one a fresh subject gives.
+    assert [t.phi[0] for t in tired.trials] == [t.phi[0] for t in fresh.trials]
+    assert tired.trials[2].phi != fresh.trials[2].phi
+    rested, _ = trial(task_config(config, TASK), _pid_file(), TASK, "PID", 2, repetition_seed(3, 1, 2))
+    assert fresh.trials[2].phi == rested.phi
+
+
+def test_a_session_runs_the_papers_blocks_in_order_with_the_recovery_between() -> None:
+    config = base_config()
+    high = task_by_name("s1-high")
+    protocol = Protocol(repetitions=1, rest_s=10.0, recovery_s=0.0)
+    policies = {("low", "PID"): _pid_file(), ("high", "PID"): _pid_file(), ("low", "RL"): _rl_file()}
+    blocks = run_session(config, 1, {"low": TASK, "high": high}, policies, protocol, seed=3)
+    assert [(b.task.level, b.controller) for b in blocks] == [("low", "RL"), ("low", "PID"), ("high", "PID")]
+    # No recovery between blocks: each block starts as the one before it ended.
+    assert blocks[1].trials[0].agonist_fitness == pytest.approx(blocks[0].fitness_end["triceps"], rel=1e-12)
+    assert blocks[2].trials[0].agonist_fitness == pytest.approx(blocks[1].fitness_end["triceps"], rel=1e-12)
+    with pytest.raises(ValueError, match="not subject 2"):
+        run_session(config, 2, {"low": TASK}, policies, protocol)
 
 
 def test_report_renders_tables_and_figures(results, tmp_path) -> None:

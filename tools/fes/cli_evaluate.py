@@ -17,9 +17,11 @@ def add_evaluate_parser(sub: Any) -> None:
     p = ev.add_parser(
         "fes",
         help="the FES papers' testing session: RL against PID on the emulated subjects",
-        description="Per task (subject and target) and controller: REPETITIONS repetitions of 2 s from the "
-        "relaxed arm, each through the daemon against a fresh emulated bench (rested subject), ending at the "
-        "brake trigger or the timeout. Measures e_abs (Eq. 10), sm (Eq. 11), i_set, d (Eq. 12) and the "
+        description="Per subject, seed 003's testing session on one person: REPETITIONS repetitions of the "
+        "low target with RL, then PID, then the high target with RL and PID, REST s apart with RECOVERY s "
+        "between blocks, each a 2 s repetition from the relaxed arm through the daemon against a freshly "
+        "powered emulated bench, the subject's muscle fatigue carried from one to the next; each ends at "
+        "the brake trigger or the timeout. Measures e_abs (Eq. 10), sm (Eq. 11), i_set, d (Eq. 12) and the "
         "overshoot share; seed 003's Table II with a linear mixed model (subject random), seed 004's Table "
         "II, and the Fig. 2/3 layouts. Writes DIR/trials.json, trials.csv, summary.json, fes_*.png.",
     )
@@ -34,6 +36,8 @@ def add_evaluate_parser(sub: Any) -> None:
     p.add_argument("--level", action="append", choices=["low", "high"], help="only this target (repeatable)")
     p.add_argument("--repetitions", type=int, default=10, help="repetitions per task and controller")
     p.add_argument("--controller", action="append", choices=["RL", "PID"], help="only this controller")
+    p.add_argument("--rest", type=float, default=10.0, help="seconds between repetitions (the paper's 10)")
+    p.add_argument("--recovery", type=float, default=300.0, help="seconds between blocks (the paper's 5 min)")
     p.add_argument("--doc", metavar="MD", help="also write the results page here (e.g. docs/results-fes.md)")
     p.add_argument(
         "--images",
@@ -48,7 +52,7 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
     import os
 
     from spinal.tools.fes import report, store
-    from spinal.tools.fes.session import run_task
+    from spinal.tools.fes.session import Protocol, run_session
     from spinal.tools.fes.tasks import base_config, task_by_name, tasks_for
 
     tasks = [task_by_name(t) for t in args.task] if args.task else tasks_for(subjects(args), args.level)
@@ -66,17 +70,20 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
         print(f"spinal evaluate fes: missing in {policies}: {', '.join(missing)}", file=sys.stderr)
         return 2
     out = Path(args.out)
+    protocol = Protocol(repetitions=args.repetitions, rest_s=args.rest, recovery_s=args.recovery)
     results = []
     with progress_bar() as bar:
         total = len(tasks) * len(controllers) * args.repetitions
         progress = bar.add_task("repetitions", total=total)
-        for t in tasks:
-            for c in controllers:
-                data = (policies / f"{prefix[c]}_{t.name}.spol").read_bytes()
-                bar.update(progress, description=f"{t.name} {c}")
-                results.append(
-                    run_task(config, t, c, data, args.repetitions, args.seed, lambda: bar.advance(progress))
-                )
+        for n in sorted({t.subject for t in tasks}):
+            mine = {t.level: t for t in tasks if t.subject == n}
+            files = {
+                (level, c): (policies / f"{prefix[c]}_{t.name}.spol").read_bytes()
+                for level, t in mine.items()
+                for c in controllers
+            }
+            bar.update(progress, description=f"S{n} session")
+            results += run_session(config, n, mine, files, protocol, args.seed, lambda: bar.advance(progress))
     trials = [tr for r in results for tr in r.trials]
     store.write_json(out / "trials.json", [tr.__dict__ for tr in trials])
     rows = [tr.as_row() for tr in trials]
@@ -87,6 +94,7 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
     summary = {
         "seed": args.seed,
         "repetitions": args.repetitions,
+        "protocol": {"rest_s": args.rest, "recovery_s": args.recovery},
         "per_task": report.per_subject(results),
         "table_003": report.table_003(results) if len(controllers) == 2 else None,
         "table_004": report.table_004(results),

@@ -84,7 +84,8 @@ class Muscle:
         return (self._logistic(q) - self._lo) / self._span
 
     def reset(self, rng: np.random.Generator) -> None:
-        """A rested muscle at time 0 with a freshly drawn response gain (a new repetition)."""
+        """A rested muscle at time 0 with a freshly drawn response gain (a new repetition; `carry` makes it
+        the fatigued muscle of an earlier one)."""
         self._rng = rng
         self._noise = rng.standard_normal(_NOISE_BLOCK)
         self._next = 0
@@ -94,6 +95,14 @@ class Muscle:
         self._t_s = self._gain_t_s = 0.0
         self._last_pulse_s = -math.inf
         self.pulses = 0
+
+    def carry(self, fitness: float, rest_s: float) -> None:
+        """Start from the fitness an earlier stimulation left (`fitness` at its end), recovered over
+        `rest_s` seconds at rest: the same person's muscle in the next repetition. Call after `reset`."""
+        if not 0.0 <= fitness <= 1.0 or not rest_s >= 0.0:
+            raise ValueError(f"need fitness in [0, 1] and rest ≥ 0 s, got {fitness} and {rest_s}")
+        self._fitness = 1.0 - (1.0 - fitness) * math.exp(-rest_s / self.params.recovery_tau_s)
+        self._t_s = 0.0
 
     def _draw(self) -> float:
         if self._next == _NOISE_BLOCK:

@@ -113,6 +113,15 @@ class FesArmPlant:
         d.eq_active[self._brake_eq] = 0
         mujoco.mj_forward(m, d)
 
+    def carry_fatigue(self, fitness: dict[str, float], rest_s: float) -> None:
+        """The subject as an earlier repetition left them, after `rest_s` seconds at rest: each channel's
+        fitness (what `fitness` read at that repetition's end) recovered over the rest. The response gain
+        and the relaxed angle stay this repetition's own draws. Call after `reset`, at time 0."""
+        if self._steps:
+            raise RuntimeError("carry fatigue into a repetition before it starts")
+        for ch, value in fitness.items():
+            self.muscles[ch].carry(value, rest_s)
+
     def pulse(self, channel: str, current_ma: float, width_us: float) -> float:
         """One biphasic pulse on a channel now: current_ma and width_us are its stimulating phase's amplitude
         and duration. Returns the share of the muscle it recruited (0 below threshold or when refractory)."""
