@@ -62,6 +62,7 @@ class Trial:
     seed: int
     phi: list[float]
     phidot: list[float]
+    phiddot: list[float]
     codes: list[int]
     signed_width_us: list[float]
     e_abs_deg: float
@@ -74,7 +75,7 @@ class Trial:
 
     def as_row(self) -> dict[str, Any]:
         d = asdict(self)
-        for k in ("phi", "phidot", "codes", "signed_width_us"):
+        for k in ("phi", "phidot", "phiddot", "codes", "signed_width_us"):
             d.pop(k)
         d.update(d.pop("pulses"))
         d["settled"] = self.i_set_s is not None
@@ -162,6 +163,7 @@ def trial(
         seed=seed,
         phi=phi.tolist(),
         phidot=phidot.tolist(),
+        phiddot=rep.readings[:span, 2].tolist(),
         codes=rep.codes[:span].tolist(),
         signed_width_us=rep.signed_width_us[:span].tolist(),
         e_abs_deg=float(m["final_error_deg"]) if m.get("final_error_deg") is not None else math.nan,
