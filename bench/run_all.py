@@ -41,6 +41,8 @@ BENCHES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "pi2_synergy_loop": ((), ("--seconds", "2")),
     "ppo_vs_sb3": ((), ("--iterations", "2")),
     "fes_policies_backends": ((), ("--samples", "200", "--iterations", "2", "--backends", "local,process")),
+    "fes_pipeline": ((), ("--quick",)),
+    "fes_reproducibility": ((), ("--quick",)),
     "sarsa_lookups": ((), ("--seconds", "0.5")),
     "sarsa_schedule": ((), ("--seeds", "1", "--quick")),
     "soft_bus_time": ((), ("--seconds", "1")),

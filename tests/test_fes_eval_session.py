@@ -4,6 +4,7 @@ the mixed model on data with a known effect, and the report."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -14,7 +15,7 @@ from torch import nn
 from spinal.device_sim.rigs.fes_elbow.plant import FesArmPlant
 from spinal.tools.evaluate import fes_metrics
 from spinal.tools.export.onnx_export import fes_discrete_policy, softmax_policy, to_onnx
-from spinal.tools.fes import report, stats
+from spinal.tools.fes import page, record, report, stats
 from spinal.tools.fes.session import Protocol, repetition_seed, run_session, run_task, trial
 from spinal.tools.fes.tasks import base_config, task_by_name, task_config
 from spinal.tools.sysid.arx_iv import ArxModel
@@ -133,20 +134,25 @@ def test_a_session_runs_the_papers_blocks_in_order_with_the_recovery_between() -
         run_session(config, 2, {"low": TASK}, policies, protocol)
 
 
-def test_report_renders_tables_and_figures(results, tmp_path) -> None:
+def test_the_record_and_the_page_from_it(results, tmp_path) -> None:
+    """The run's record keeps the measures (and the reward's two terms, recomputed here by hand), and the
+    page and figures are written from it alone."""
     t3 = report.table_003(results)
     assert t3["metrics"]["e_abs_deg"]["cells"]["RL low"][2] == 2
     assert math.isnan(t3["metrics"]["e_abs_deg"]["p"]["controller"])  # one subject: no random effect to fit
-    page = report.markdown(results, "img")
-    assert "| e_abs [°] ours |" in page and "0.677 ± 0.119" in page
-    written = report.figures(list(results), tmp_path)
-    assert written == []  # s1 is not one of the papers' figure tasks
-    from spinal.tools.fes.figures import task_figure
-
-    png = task_figure(results, tmp_path / "fes_s1_low.png")
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    spliced = report.splice("# title\n\nprose\n", page)
-    assert report.splice(spliced, "new\n") == f"# title\n\nprose\n\n{report.BEGIN}\nnew\n{report.END}\n"
+    run = record.run_record(3, tmp_path / "none", tmp_path / "none", results, {"repetitions": 2})
+    json.dumps(run)  # plain JSON, NaN-free
+    assert len(run["trials"]) == 4 and set(run["dissimilarity"]["s1-low"]) == {"RL", "PID"}
+    for row, t in zip(run["trials"], [t for r in results for t in r.trials], strict=True):
+        tracking = -sum((TASK.target_deg - phi) ** 2 for phi in t.phi[1:])
+        assert row["reward_tracking"] == pytest.approx(tracking, rel=1e-5)
+        acc = -10.0 * 0.04**2 * sum(t.phiddot[1:])
+        assert row["reward_acceleration"] == pytest.approx(acc, rel=1e-5, abs=1e-9)
+        # Σ φ̈·dt² telescopes to dt·(φ̇_I − φ̇_0), φ̈ being the board's velocity difference.
+        assert row["reward_acceleration"] == pytest.approx(row["reward_acceleration_telescoped"], abs=0.05)
+    text = page.page([page.Run(run)], "img")
+    assert "| e_abs [°] ours |" in text and "0.677 ± 0.119" in text and "s1-low" in text
+    assert page.figures(page.Run(run), tmp_path) == []  # s1 is not one of the papers' figure tasks
 
 
 def test_mixed_model_finds_a_known_controller_effect() -> None:

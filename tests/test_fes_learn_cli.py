@@ -107,8 +107,6 @@ def test_the_four_commands_on_tiny_settings(tmp_path: Path, capsys) -> None:
     assert pid.kind == "pid" and pid.provenance["subject"] == 6
 
     doc = tmp_path / "docs" / "results.md"
-    doc.parent.mkdir()
-    doc.write_text("# Results\n\nWritten by hand.\n")
     assert (
         main(
             [
@@ -117,6 +115,8 @@ def test_the_four_commands_on_tiny_settings(tmp_path: Path, capsys) -> None:
                 *common,
                 "--policies",
                 str(policies),
+                "--surrogates",
+                str(out),
                 "--out",
                 str(out / "eval"),
                 "--task",
@@ -132,8 +132,11 @@ def test_the_four_commands_on_tiny_settings(tmp_path: Path, capsys) -> None:
     trials = json.loads((out / "eval" / "trials.json").read_text())
     assert len(trials) == 4 and {t["controller"] for t in trials} == {"RL", "PID"}
     assert (out / "eval" / "trials.csv").read_text().startswith("controller,task,subject")
-    page = doc.read_text()
-    assert page.startswith("# Results\n\nWritten by hand.\n") and "s6-high" in page
+    run = json.loads((out / "eval" / "run.json").read_text())
+    assert run["format"] == "spinal-fes-run" and run["seed"] == 1 and len(run["trials"]) == 4
+    assert set(run["surrogates"]) == {"s6"} and set(run["pid"]) == set(run["ppo"]) == {"s6-low", "s6-high"}
+    page = doc.read_text()  # written from the run's record alone
+    assert page.startswith("# FES elbow") and "| s6-high | RL |" in page
     assert (doc.parent / "img" / "fes_004_fig2_s6_high.png").read_bytes()[:4] == b"\x89PNG"
     printed = capsys.readouterr().out
     assert "s6-high" in printed and "e_abs" in printed

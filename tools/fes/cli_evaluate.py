@@ -23,7 +23,10 @@ def add_evaluate_parser(sub: Any) -> None:
         "powered emulated bench, the subject's muscle fatigue carried from one to the next; each ends at "
         "the brake trigger or the timeout. Measures e_abs (Eq. 10), sm (Eq. 11), i_set, d (Eq. 12) and the "
         "overshoot share; seed 003's Table II with a linear mixed model (subject random), seed 004's Table "
-        "II, and the Fig. 2/3 layouts. Writes DIR/trials.json, trials.csv, summary.json, fes_*.png.",
+        "II, and the Fig. 2/3 layouts. Writes DIR/trials.json, trials.csv, summary.json, fes_*.png and the "
+        "run's record (--record; with the sysid and policy directories' validation and training "
+        "summaries). With --from: run nothing, write the results page (--doc) and its figures from the "
+        "records seed*.json in that directory.",
     )
     add_common(p, "out/fes/evaluation", "subject to test")
     p.add_argument(
@@ -38,23 +41,68 @@ def add_evaluate_parser(sub: Any) -> None:
     p.add_argument("--controller", action="append", choices=["RL", "PID"], help="only this controller")
     p.add_argument("--rest", type=float, default=10.0, help="seconds between repetitions (the paper's 10)")
     p.add_argument("--recovery", type=float, default=300.0, help="seconds between blocks (the paper's 5 min)")
-    p.add_argument("--doc", metavar="MD", help="also write the results page here (e.g. docs/results-fes.md)")
+    p.add_argument(
+        "--surrogates",
+        default="out/fes",
+        metavar="DIR",
+        help="the `spinal sysid fes --out` directory whose validation goes into the record",
+    )
+    p.add_argument("--record", metavar="JSON", help="where the run's record goes (default DIR/run.json)")
+    p.add_argument(
+        "--from",
+        dest="from_dir",
+        metavar="DIR",
+        help="write the page from the run records DIR/seed*.json instead of running (e.g. docs/data/fes)",
+    )
+    p.add_argument(
+        "--doc",
+        metavar="MD",
+        help="write the results page here (e.g. docs/results-fes.md): from --from's records, or this run's",
+    )
     p.add_argument(
         "--images",
         metavar="DIR",
-        help="with --doc: write the figures here (default: beside --doc under img/)",
+        help="where the figures go (default: beside --doc under img/, or DIR without --doc)",
     )
     p.set_defaults(func=cmd_evaluate_fes)
 
 
-def cmd_evaluate_fes(args: argparse.Namespace) -> int:
-    import csv
+def _write_page(runs: list[Any], doc: Path | None, images: Path, reproducibility: Path | None) -> None:
+    """The page from the run records (the figures from the first seed's) and the figures themselves."""
+    import json
     import os
 
-    from spinal.tools.fes import report, store
+    from spinal.tools.fes import page
+
+    page.figures(runs[0], images)
+    if doc is None:
+        return
+    repro = json.loads(reproducibility.read_text()) if reproducibility and reproducibility.is_file() else None
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text(page.page(runs, os.path.relpath(images, doc.parent), repro))
+    print(f"wrote {doc}", file=sys.stderr)
+
+
+def cmd_evaluate_fes(args: argparse.Namespace) -> int:
+    import csv
+
+    from spinal.tools.fes import page, record, report, store
     from spinal.tools.fes.session import Protocol, run_session
     from spinal.tools.fes.tasks import base_config, task_by_name, tasks_for
 
+    doc = Path(args.doc) if args.doc else None
+    if args.from_dir:
+        if doc is None:
+            print("spinal evaluate fes: --from writes a page: give --doc", file=sys.stderr)
+            return 2
+        try:
+            runs = page.load_runs(Path(args.from_dir))
+        except (OSError, ValueError) as exc:
+            print(f"spinal evaluate fes: {exc}", file=sys.stderr)
+            return 2
+        images = Path(args.images) if args.images else doc.parent / "img"
+        _write_page(runs, doc, images, Path(args.from_dir) / "reproducibility.json")
+        return 0
     tasks = [task_by_name(t) for t in args.task] if args.task else tasks_for(subjects(args), args.level)
     controllers = args.controller or ["RL", "PID"]
     policies = Path(args.policies)
@@ -100,11 +148,14 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
         "table_004": report.table_004(results),
     }
     store.write_json(out / "summary.json", summary)
-    images = out
-    if args.doc:
-        doc = Path(args.doc)
-        images = Path(args.images) if args.images else doc.parent / "img"
-    report.figures(results, images)
+    run = record.run_record(
+        args.seed,
+        Path(args.surrogates),
+        policies,
+        results,
+        {"repetitions": args.repetitions, "rest_s": args.rest, "recovery_s": args.recovery},
+    )
+    record.write(Path(args.record) if args.record else out / "run.json", run)
     for row in summary["per_task"]:
         i_set = f"{row['i_set_s']:.2f} s" if row["i_set_s"] is not None else "never"
         print(
@@ -112,9 +163,6 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
             f"sm {row['smoothness']:.2f}  "
             f"i_set {i_set} ({row['settled']}/{args.repetitions})  overshoot {row['overshoot_share']:.0%}"
         )
-    if args.doc:
-        doc = Path(args.doc)
-        generated = report.markdown(results, os.path.relpath(images, doc.parent))
-        doc.write_text(report.splice(doc.read_text() if doc.is_file() else "", generated))
-        print(f"wrote {doc}", file=sys.stderr)
+    images = Path(args.images) if args.images else (doc.parent / "img" if doc else out)
+    _write_page([page.Run(run)], doc, images, None)
     return 0

@@ -59,7 +59,8 @@ def _stimulation(ax: Any, result: TaskResult, highlight: int) -> None:
         ax.set_ylim(0, 1.2)
         ax.set_yticks([])
         ax.set_ylabel("pulses")
-        ax.legend(loc="upper right", fontsize=7, frameon=False)
+        if codes.any():
+            ax.legend(loc="upper right", fontsize=7, frameon=False)
     ax.set_xlim(0, t[-1])
 
 
