@@ -54,6 +54,18 @@ def test_tuned_loop_keeps_the_margins_without_overshoot_within_the_cap(name: str
     }
 
 
+def test_a_higher_phase_margin_floor_binds_and_slows_the_loop() -> None:
+    """On the emulated S1's triceps for its 28° step the fastest loop sits near the 60° floor; asking 75° gets
+    at least 75°, binding, and a slower loop: the trade the floor is there to make."""
+    plant = ArxModel(b1=0.00103, a1=-1.9233, a2=0.9307)
+    at60 = tune_pid(plant, PidTuneConfig(grid_points=16, reference_step_deg=28.0))
+    at75 = tune_pid(plant, PidTuneConfig(grid_points=16, reference_step_deg=28.0, phase_margin_min_deg=75.0))
+    assert 59.5 <= at60.phase_margin_deg < 65.0
+    assert at75.phase_margin_deg >= 74.5 and "phase margin" in at75.limited_by
+    iae = [np.abs(_linear_step(plant, np.array([t.kp, t.ki, t.kd]))[0] - 1.0).sum() for t in (at60, at75)]
+    assert iae[1] > iae[0]
+
+
 def test_the_relay_is_gone_on_the_emulated_subjects_large_step() -> None:
     """Tuned through the clip, S2-high had k_P 777 and k_D 725 µs/° (a relay, gain margin −47 dB); on the
     linear loop the first width alone, (k_P + k_I + k_D)·47°, must fit the 500 µs cap."""
