@@ -1,10 +1,11 @@
 """Which stages of the FES pipeline are bit-reproducible, on this machine and on another CPU.
 
 One subject's slice of the pipeline (its acquisition, rate steps, surrogates, step probe, one task's PID
-and PPO policy and that task's RL repetitions through the daemon) from one seed, three times, each in its
-own process: twice as it is, and once with numpy's, torch's, MKL's and OpenBLAS's kernels held to what
-an AVX2 (x86-64-v3) machine runs, which is what moving the run to an older CPU does to the numerics.
-Each stage's outputs are hashed and compared with the first run's.
+and PPO policy and that task's RL repetitions through the daemon) from one seed, four times, each in its
+own process: twice as it is; once with numpy's, torch's, MKL's and OpenBLAS's kernels held to what an
+AVX2 (x86-64-v3) machine runs, which is what moving the run to an older CPU does to the numerics; and
+once on MKL's most conservative code path (`MKL_CBWR=COMPATIBLE`), standing for a CPU on which MKL picks
+another path than here. Each stage's outputs are hashed and compared with the first run's.
 
     python -m bench.fes_reproducibility --out /tmp/fes-repro                # S2, s2-high, papers' budget
     python -m bench.fes_reproducibility --out /tmp/fes-repro --quick        # 500 samples, 3 iterations
@@ -36,6 +37,11 @@ PINS = {
     "ATEN_CPU_CAPABILITY": "avx2",
     "MKL_ENABLE_INSTRUCTIONS": "AVX2",
     "OPENBLAS_CORETYPE": "Haswell",
+}
+VARIANTS = {
+    "again": ("run again", {}),
+    "avx2": ("AVX2 kernels", PINS),
+    "mkl_compatible": ("MKL's compatible path", {"MKL_CBWR": "COMPATIBLE"}),
 }
 STAGES = {
     "acquisition (lockstep: MuJoCo, daemon, emulator)": ("s{n}/acquisition.npz", "s{n}/rate_step_{ch}.npz"),
@@ -107,37 +113,24 @@ def main(argv: list[str] | None = None) -> int:
     subject, task, channel = 2, "s2-high", "triceps"
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
-        runs = {
-            name: one_run(out / name, env, subject, task, channel, args.quick)
-            for name, env in (("first", {}), ("again", {}), ("pinned", PINS))
-        }
+        runs = {"first": one_run(out / "first", {}, subject, task, channel, args.quick)}
+        for name, (_, env) in VARIANTS.items():
+            runs[name] = one_run(out / name, env, subject, task, channel, args.quick)
     identical = {
-        stage: {k: runs[k]["hashes"][stage] == runs["first"]["hashes"][stage] for k in ("again", "pinned")}
+        stage: {k: runs[k]["hashes"][stage] == runs["first"]["hashes"][stage] for k in VARIANTS}
         for stage in STAGES
     }
-    same = [s for s, v in identical.items() if v["pinned"]]
-    differ = [s for s, v in identical.items() if not v["pinned"]]
-    summary = (
-        "On AVX2 kernels "
-        + (", ".join(same) if same else "no stage")
-        + " came out bit-identical; "
-        + (", ".join(differ) if differ else "no stage")
-        + " did not. "
-        f"{task}'s RL e_abs over the repetitions: {runs['first']['e_abs_deg']:.2f}° as run, "
-        f"{runs['pinned']['e_abs_deg']:.2f}° on AVX2 kernels."
-    )
     budget = "500 samples, 3 PPO iterations" if args.quick else "the papers' budget"
     doc = {
         "description": f"S{subject}'s slice of the pipeline ({task}, seed 0, {budget})",
-        "pins": PINS,
+        "task": task,
+        "variants": {k: {"label": label, "env": env} for k, (label, env) in VARIANTS.items()},
         "identical": identical,
         "e_abs_deg": {k: round(v["e_abs_deg"], 4) for k, v in runs.items()},
-        "summary": summary,
     }
     for stage, v in identical.items():
-        again, pinned = ("same" if v[k] else "DIFFERENT" for k in ("again", "pinned"))
-        print(f"{stage:52s} again {again:9s} AVX2 {pinned}")
-    print(summary)
+        print(f"{stage:52s} " + "  ".join(f"{k} {'same' if v[k] else 'DIFFERENT'}" for k in VARIANTS))
+    print("e_abs:", doc["e_abs_deg"])
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")

@@ -290,8 +290,8 @@ def _claims(runs: list[Run]) -> list[str]:
         + (
             "yes"
             if min(agon) >= 0.95
-            else "no: the policies brake with the antagonist near the target (see the figures); the "
-            "surrogate shows the antagonist braking the arm at no cost in its reward"
+            else "no: the policies brake with the antagonist near the target (see the figures); Eq. 2 puts "
+            "no price on a pulse, so nothing in the reward keeps a policy from braking"
         )
         + " |"
     )
@@ -644,13 +644,22 @@ def _pid(runs: list[Run]) -> list[str]:
         if t.subject in SEED_003 and t.name in r.record["pid"]
     ]
     slow = sum(s > 2.0 for s in settle)
+    poles = [
+        np.roots([1.0, ch["iv"]["a1"], ch["iv"]["a2"]])
+        for r in runs
+        for subj in r.record["steps"].values()
+        for ch in subj.values()
+    ]
+    complex_pairs = sum(bool(np.iscomplex(p).any()) for p in poles)
+    radius = [float(np.abs(p).max()) for p in poles]
     lines += [
         "",
         f"On S1–S5 the nominal loop takes {span(settle)} s to settle into the brake's ±2°; {slow} of "
         f"{len(settle)} designs take longer than the 2 s repetition on their own linear model. The "
-        "identified arms are lightly damped (complex pole pairs near 0.96), and without overshoot and within "
-        "the margins a linear PID cannot be fast on them; on the rig the muscles' recruitment threshold "
-        "(a dead zone the linear model does not have) slows it further at small widths.",
+        f"identified plants' poles lie at radius {span(radius, 3)} ({complex_pairs} of {len(poles)} models "
+        "a complex pair: a slow, lightly damped arm), and without overshoot and within the margins a linear "
+        "PID cannot be fast on them. On the rig the muscles' recruitment threshold, a dead zone the linear "
+        "model does not have, makes small widths do nothing at all.",
         "",
     ]
     return lines
@@ -671,10 +680,9 @@ def _fatigue(runs: list[Run]) -> list[str]:
         "muscles' fitness at its end, recovered over the rest by the emulated muscle's own rule, is where "
         "the next one starts. The agonist's fitness as a block's 10th repetition begins (1 = rested; mean "
         f"over S1–S5's blocks): RL {ms(fit['RL'], 3)}, PID {ms(fit['PID'], 3)}; the lowest at any "
-        f"repetition's start, all tasks and seeds: RL {lowest['RL']:.3f}, PID {lowest['PID']:.3f}. With the "
+        f"repetition's start, all tasks and seeds: RL {lowest['RL']:.3f}, PID {lowest['PID']:.3f}. The "
         "emulated muscles' fatigue and recovery time constants (40–60 s under fully recruiting pulses at "
-        "25 Hz, 80–120 s at rest), 2 s of stimulation every 12 s costs a few per cent of force: the "
-        "session's order and its rests matter little here.",
+        "25 Hz, 80–120 s at rest) are what set how much 2 s of stimulation every 12 s costs.",
         "",
     ]
 
@@ -692,16 +700,17 @@ def _reward_term(runs: list[Run]) -> list[str]:
         "",
         f"Eq. 2 is kept as the paper writes it, r = −(φᵗ − φ_{{i+1}})² − α·φ̈_{{i+1}} with α = {ALPHA:g}, "
         "the acceleration signed and taken per sample (φ̈·dt², the papers give no unit). Summed over an "
-        "episode, with φ̈ the difference of successive velocities (as the rig's board estimate is), the "
-        "term telescopes: Σ φ̈·dt² = dt·(φ̇_I − φ̇_0), so it adds −α·dt·(φ̇ at the end − φ̇ at the start) "
-        "to the return (exactly without discounting, nearly with γ = 0.99). It does not penalise "
+        "episode, with φ̈ the difference of successive velocities (as the rig's board estimate is; the "
+        "surrogate's φ̈ follows its φ̇ as far as it learnt to), the term telescopes: Σ φ̈·dt² = "
+        "dt·(φ̇_I − φ̇_0), so it adds −α·dt·(φ̇ at the end − φ̇ at the start) to the return (exactly "
+        "without discounting, nearly with γ = 0.99). It does not penalise "
         "acceleration along the way, so it cannot make a movement smoother; it only prefers, by a "
         "little, an episode that ends with the arm moving toward flexion. Measured on every RL repetition "
         f"on the rig: its share of the return is {_pct(mean_sd(shares)[0])} on average and at most "
         f"{_pct(pct(shares, 100))}; the sum and its telescoped form differ by at most {pct(diffs, 100):.3g} "
-        f"(the term itself is at most {pct(acc, 100):.3g}). The overshoot is therefore not the φ̈ term's "
-        "doing; the policies' braking near the target (the antagonist, see the claims) is what the "
-        "tracking term alone rewards on a surrogate where braking costs nothing.",
+        f"(the term itself is at most {pct(acc, 100):.3g}). So the overshoot is not the φ̈ term's doing; "
+        "what it comes from is not measured here. Eq. 2 puts no price on a pulse, so nothing in the "
+        "reward keeps a policy from driving the arm fast and braking it with the antagonist.",
         "",
     ]
 
@@ -745,21 +754,40 @@ def _seeds(runs: list[Run], repro: dict[str, Any] | None) -> list[str]:
 
 
 def _repro_lines(repro: dict[str, Any]) -> list[str]:
+    variants = repro["variants"]
+    pins = variants["avx2"]["env"]
     lines = [
-        f"`python -m bench.fes_reproducibility` ran {repro['description']} three times: twice as it is "
-        "and once with the kernels held to an AVX2 machine's ("
-        + ", ".join(f"`{k}={v}`" for k, v in repro["pins"].items())
-        + "), which is what "
-        "moving the run to an older CPU does. Bit-identical to the first run:",
+        f"`python -m bench.fes_reproducibility` ran {repro['description']} four times, each in its own "
+        "process: twice as it is, once with the kernels held to an AVX2 machine's ("
+        + ", ".join(f"`{k}={v}`" for k, v in pins.items())
+        + "), which is what moving the run to an older CPU does, and once on MKL's most conservative "
+        "code path (`MKL_CBWR=COMPATIBLE`), standing for a CPU on which MKL picks another path than "
+        "here. Bit-identical to the first run:",
         "",
-        "| stage | run again | AVX2 kernels |",
-        "| --- | --- | --- |",
+        "| stage | " + " | ".join(v["label"] for v in variants.values()) + " |",
+        "| --- | " + " | ".join("---" for _ in variants) + " |",
     ]
     for stage, same in repro["identical"].items():
-        lines.append(
-            f"| {stage} | {'yes' if same['again'] else 'no'} | {'yes' if same['pinned'] else 'no'} |"
-        )
-    lines += ["", repro["summary"], ""]
+        lines.append(f"| {stage} | " + " | ".join("yes" if same[k] else "no" for k in variants) + " |")
+    e = repro["e_abs_deg"]
+    sentences = []
+    for k, v in variants.items():
+        differ = [stage for stage, same in repro["identical"].items() if not same[k]]
+        if differ:
+            sentences.append(
+                f"{v['label']}: {', '.join(differ)} differ, and {repro['task']}'s RL e_abs moved from "
+                f"{e['first']:.2f}° to {e[k]:.2f}°"
+            )
+        else:
+            sentences.append(f"{v['label']}: every stage bit-identical")
+    lines += [
+        "",
+        "; ".join(sentences) + ". Every row of this page is a run on one machine and one build of the "
+        "libraries; a machine on which the libraries take other code paths (or other versions of them) "
+        "can train other policies from the same seed, and the spread over seeds above is the measure of "
+        "how much that moves the results.",
+        "",
+    ]
     return lines
 
 
