@@ -71,6 +71,14 @@ def ms(values: Sequence[float | None], digits: int = 2, pct: bool = False) -> st
     return f"{m * scale:.{digits}f} ± {s * scale:.{digits}f}{unit}"
 
 
+def sig(values: Sequence[float | None]) -> str:
+    """'mean ± s.d.' to two significant digits (for MSEs that span decades)."""
+    m, s = mean_sd(values)
+    if math.isnan(m):
+        return "–"
+    return f"{m:.2g}" if math.isnan(s) else f"{m:.2g} ± {s:.1g}"
+
+
 def span(values: Sequence[float | None], digits: int = 2) -> str:
     v = _finite(values)
     if not v.size:
@@ -255,7 +263,7 @@ def _claims(runs: list[Run]) -> list[str]:
         f"(low / high) | {ours} | {verdict} |"
     )
     # The controller effect in RL's favour on each measure (seed 003 Table II, p = 0.05).
-    paper_p = {"e_abs_deg": "0.003", "smoothness": "0.004", "i_set_s": "< 0.001"}
+    paper_p = {"e_abs_deg": "p = 0.003", "smoothness": "p = 0.004", "i_set_s": "p < 0.001"}
     for metric, label in stats.METRICS:
         rl = [r.mean(metric, controller="RL") for r in runs]
         pid = [r.mean(metric, controller="PID") for r in runs]
@@ -268,8 +276,8 @@ def _claims(runs: list[Run]) -> list[str]:
             else f"in {held} of {n} seeds; " + _why_not_ahead(runs, metric, favour, ps, PAPER_ALPHA)
         )
         lines.append(
-            f"| 003: RL ahead of PID on {label} (controller effect, mixed model) | p = {paper_p[metric]} | "
-            f"RL {ms(rl, 3)}, PID {ms(pid, 3)}; p = {', '.join(fmt_p(p) for p in ps)} | {verdict} |"
+            f"| 003: RL ahead of PID on {label} (controller effect, mixed model) | {paper_p[metric]} | "
+            f"RL {ms(rl, 3)}, PID {ms(pid, 3)}; p per seed: {', '.join(fmt_p(p) for p in ps)} | {verdict} |"
         )
     # Overshoot: PID 31 %, RL 16 %.
     o_rl = [r.share("overshoot", controller="RL") for r in runs]
@@ -278,7 +286,7 @@ def _claims(runs: list[Run]) -> list[str]:
     lines.append(
         "| 003: PID overshoots more often than RL (past the target by > 2°) | RL 16 %, PID 31 % | "
         f"RL {ms(o_rl, 0, pct=True)}, PID {ms(o_pid, 0, pct=True)} | "
-        + ("yes" if fewer == n else f"in {fewer} of {n} seeds: {_why_overshoot(runs)}")
+        + ("yes" if fewer == n else f"in {fewer} of {n} seeds: {_why_pid_overshoots_less(runs)}")
         + " |"
     )
     # RL uses the agonist only (003 IV, 004 III).
@@ -299,16 +307,20 @@ def _claims(runs: list[Run]) -> list[str]:
     pulses = {c: [r.pulses(c) for r in runs] for c in CONTROLLERS}
     fit = {c: [r.fitness_last(c) for r in runs] for c in CONTROLLERS}
     more = sum(a > b for a, b in zip(pulses["PID"], pulses["RL"], strict=True))
+    tired = sum(a < b for a, b in zip(fit["PID"], fit["RL"], strict=True))
+    if more == n and tired == n:
+        verdict = "yes: more pulses and a more fatigued agonist by a block's end (see 'Fatigue')"
+    elif more == n:
+        verdict = (
+            "PID pulses more in every seed, but its agonist is not the more fatigued one by a block's end "
+            f"in {n - tired} of {n} seeds (see 'Fatigue')"
+        )
+    else:
+        verdict = f"PID pulses more in {more} of {n} seeds"
     lines.append(
         "| 003: PID stimulates without interruption, favouring fatigue | (no figure) | pulses per "
         f"repetition RL {ms(pulses['RL'], 1)}, PID {ms(pulses['PID'], 1)}; the agonist's fitness as a "
-        f"block's 10th repetition begins RL {ms(fit['RL'], 3)}, PID {ms(fit['PID'], 3)} | "
-        + (
-            "yes, and on this emulator it costs little: the fitness lost over a block is shown"
-            if more == n
-            else f"in {more} of {n} seeds"
-        )
-        + " |"
+        f"block's 10th repetition begins RL {ms(fit['RL'], 3)}, PID {ms(fit['PID'], 3)} | {verdict} |"
     )
     # Dissimilarity.
     d = {c: [pct(r.dissimilarity(c), 50) for r in runs] for c in CONTROLLERS}
@@ -351,7 +363,7 @@ def _claims(runs: list[Run]) -> list[str]:
     mse = {k: [r.surrogate(n_, "refined", k, "mse") for r in runs for n_ in range(1, 8)] for k in MSE_KEYS}
     lines.append(
         "| 004: the surrogate's one-step MSE φ, φ̇, φ̈ | 0.002, 0.019, 0.028 | "
-        + ", ".join(f"{span(v, 4)}" for v in mse.values())
+        + ", ".join(f"{pct(v, 0):.2g}–{pct(v, 100):.2g}" for v in mse.values())
         + " (z-scored next state, all subjects and seeds) | of the paper's order; the paper's scaling is "
         "not given, and one-step MSE does not show the open-loop bias (see 'Surrogates') |"
     )
@@ -382,6 +394,19 @@ def _why_not_ahead(runs: list[Run], metric: str, favour: list[bool], ps: list[fl
     if ahead:
         parts.append("PID is ahead on " + ", ".join(ahead) + " (per task, below)")
     return "; ".join(parts)
+
+
+def _why_pid_overshoots_less(runs: list[Run]) -> str:
+    settle = [
+        r.record["pid"][t.name]["tuning"]["settling_s"]
+        for r in runs
+        for t in TASKS
+        if t.subject in SEED_003 and t.name in r.record["pid"]
+    ]
+    return (
+        "the PID was designed not to overshoot its linear model and approaches slowly (nominal settling "
+        f"{span(settle)} s, see 'PID'); {_why_overshoot(runs)}"
+    )
 
 
 def _why_overshoot(runs: list[Run]) -> str:
@@ -424,7 +449,7 @@ def _targets(runs: list[Run]) -> list[str]:
             else f"in {held} of {n} seeds; " + _why_not_ahead(runs, metric, favour, ps, TARGET_P)
         )
         lines.append(
-            f"| RL ahead of PID on {label} at p < {TARGET_P} (mixed model) | p = "
+            f"| RL ahead of PID on {label} at p < {TARGET_P} (mixed model) | p per seed: "
             f"{', '.join(fmt_p(p) for p in ps)} (seeds {', '.join(str(r.seed) for r in runs)}) | {verdict} |"
         )
     o = [r.share("overshoot", controller="RL") for r in runs]
@@ -586,21 +611,24 @@ def _surrogates(runs: list[Run]) -> list[str]:
         if not any(f"s{k}" in r.record["surrogates"] for r in runs):
             continue
         for form in FORMS:
-            mse = " / ".join(ms([r.surrogate(k, form, key, "mse") for r in runs], 4) for key in MSE_KEYS)
+            mse = " / ".join(sig([r.surrogate(k, form, key, "mse") for r in runs]) for key in MSE_KEYS)
             held = ms([r.surrogate(k, form) for r in runs])
             step = ms([r.surrogate(k, form, "phi_rmse_deg", "step") for r in runs])
             rig = ms([r.surrogate(k, form, "displacement_rig_deg", "step") for r in runs], 1)
             sur = ms([r.surrogate(k, form, "displacement_surrogate_deg", "step") for r in runs], 1)
             lines.append(f"| S{k} | {FORM_LABEL[form]} | {mse} | {held} | {step} | {rig} / {sur} |")
     held = {f: [r.surrogate(k, f) for r in runs for k in range(1, 6)] for f in FORMS}
+    mse = {f: [r.surrogate(k, f, "phi_deg", "mse") for r in runs for k in range(1, 6)] for f in FORMS}
+    acc = {f: [r.surrogate(k, f, "phiddot_deg_s2", "mse") for r in runs for k in range(1, 6)] for f in FORMS}
     lines += [
         "",
-        f"Over S1–S5 and the {n} seeds, the held-out 50-tick RMSE is {span(held['absolute'])}° for the "
-        f"absolute form, {span(held['increment'])}° for the increment and {span(held['refined'])}° refined, "
-        "while the absolute form's one-step MSE on φ is the best of the three or close to it: the small "
-        "network's one-step error in the absolute form is a bias that accumulates along a rollout, the "
-        "multi-step error PPO trains on. The refinement trades a little one-step φ̈ error for the open-loop "
-        "fit.",
+        f"Over S1–S5 and the {n} seeds: the absolute form's one-step MSE on φ, "
+        f"{span(mse['absolute'], 4)}, is at or below the paper's 0.002, and its held-out 50-tick RMSE is "
+        f"{span(held['absolute'])}°: a one-step error that small is a bias, and it accumulates along a "
+        "rollout, the multi-step error PPO trains on. The increment form's is "
+        f"{span(held['increment'])}° (one-step φ {span(mse['increment'], 5)}), refined "
+        f"{span(held['refined'])}°; the refinement gives up some one-step φ̈ error for it (φ̈ "
+        f"{span(acc['increment'], 3)} one step ahead before, {span(acc['refined'], 3)} after).",
         "",
     ]
     return lines
@@ -868,9 +896,9 @@ def _table_004(runs: list[Run]) -> list[str]:
     total = sum(len(r.select(subjects=None, task="s6-low")) for r in runs)
     lines += [
         "",
-        "Seed 004's 92° → 90° task (s6-low) starts inside the brake's ±2° band for a relaxed angle above "
-        f"90°: {len(starts)} of its {total} repetitions were braked on the first tick (i_set ≤ 0.04 s, "
-        "sm 0), so its row is not comparable with the paper's 1.16 s.",
+        "Seed 004's 92° → 90° task (s6-low) starts inside the brake's ±2° band whenever the relaxed angle "
+        f"comes out below 92°: {len(starts)} of its {total} repetitions (both controllers) were braked on "
+        "the first tick (i_set ≤ 0.04 s, sm 0), so its row is not comparable with the paper's 1.16 s.",
         "",
     ]
     return lines
