@@ -256,7 +256,9 @@ def _claims(runs: list[Run]) -> list[str]:
     cells = {(c, lv): _cells(runs, "e_abs_deg", c, lv) for c in CONTROLLERS for lv in LEVELS}
     means = {k: mean_sd(v)[0] for k, v in cells.items()}
     over = [f"{c} {lv} ({means[(c, lv)]:.2f}°)" for (c, lv) in cells if means[(c, lv)] >= 1.0]
-    verdict = "yes" if not over else "no: " + ", ".join(over) + " at or above 1°"
+    verdict = (
+        "yes" if not over else "no: " + ", ".join(over) + " at or above 1°; " + _why_not_below_1(runs, cells)
+    )
     ours = "; ".join(f"{c} {lv} {ms(cells[(c, lv)])}°" for c in CONTROLLERS for lv in LEVELS)
     lines.append(
         "| 003: both controllers reach the target with mean e_abs < 1° | RL 0.68 / 0.49°, PID 0.69 / 1.00° "
@@ -361,11 +363,24 @@ def _claims(runs: list[Run]) -> list[str]:
     )
     # Surrogate one-step MSE.
     mse = {k: [r.surrogate(n_, "refined", k, "mse") for r in runs for n_ in range(1, 8)] for k in MSE_KEYS}
+    paper = dict(zip(MSE_KEYS, (0.002, 0.019, 0.028), strict=True))
+    names = dict(zip(MSE_KEYS, ("φ", "φ̇", "φ̈"), strict=True))
+    order = []
+    for k, v in mse.items():
+        ratio = pct(v, 100) / paper[k], pct(v, 0) / paper[k]
+        if ratio[0] < 0.3:
+            order.append(f"{names[k]} {1 / ratio[0]:.0f}–{1 / ratio[1]:.0f}× below the paper's")
+        elif ratio[1] > 3.0:
+            order.append(f"{names[k]} above the paper's")
+        else:
+            order.append(f"{names[k]} at its level")
     lines.append(
         "| 004: the surrogate's one-step MSE φ, φ̇, φ̈ | 0.002, 0.019, 0.028 | "
         + ", ".join(f"{pct(v, 0):.2g}–{pct(v, 100):.2g}" for v in mse.values())
-        + " (z-scored next state, all subjects and seeds) | of the paper's order; the paper's scaling is "
-        "not given, and one-step MSE does not show the open-loop bias (see 'Surrogates') |"
+        + " (z-scored next state, the refined form, all subjects and seeds) | "
+        + ", ".join(order)
+        + "; the paper's scaling is not given, and one-step MSE does not show the open-loop bias (see "
+        "'Surrogates') |"
     )
     return [*lines, ""]
 
@@ -393,6 +408,48 @@ def _why_not_ahead(runs: list[Run], metric: str, favour: list[bool], ps: list[fl
             ahead.append(t.name)
     if ahead:
         parts.append("PID is ahead on " + ", ".join(ahead) + " (per task, below)")
+    if metric == "smoothness":
+        parts.append(_smoothness_span(runs))
+    return "; ".join(parts)
+
+
+def _smoothness_span(runs: list[Run]) -> str:
+    """sm is taken to the setting time, or over all 2 s when the brake never fires: what that gives."""
+    out = []
+    for c in CONTROLLERS:
+        rows = [x for r in runs for x in r.select(c)]
+        unsettled = [x["smoothness"] for x in rows if not x["settled"]]
+        settled = [x["smoothness"] for x in rows if x["settled"]]
+        if rows:
+            out.append(
+                f"{c} {mean_sd(settled)[0]:.2f} over its settled repetitions, "
+                f"{mean_sd(unsettled)[0]:.2f} over the {len(unsettled) / len(rows):.0%} it did not settle"
+            )
+    return "sm runs to the setting time, or over all 2 s when the brake never fires: " + "; ".join(out)
+
+
+def _why_not_below_1(runs: list[Run], cells: dict[tuple[str, str], list[float]]) -> str:
+    """What lifts a cell: the share of its repetitions that never settled, and for PID its design's pace."""
+    parts = []
+    for c in CONTROLLERS:
+        bad = [lv for lv in LEVELS if mean_sd(cells[(c, lv)])[0] >= 1.0]
+        if not bad:
+            continue
+        rows = [x for r in runs for lv in bad for x in r.select(c, lv)]
+        caught = mean_sd([x["e_abs_deg"] for x in rows if x["settled"]])[0]
+        part = (
+            f"{c} settled {np.mean([x['settled'] for x in rows]):.0%} of those repetitions within 2 s, and a "
+            f"settled one ends where the brake caught it inside ±2° (mean {caught:.2f}°)"
+        )
+        if c == "PID":
+            settle = [
+                r.record["pid"][t.name]["tuning"]["settling_s"]
+                for r in runs
+                for t in TASKS
+                if t.subject in SEED_003 and t.level in bad and t.name in r.record["pid"]
+            ]
+            part += f" (its linear design settles in {span(settle)} s on its own model, see 'PID')"
+        parts.append(part)
     return "; ".join(parts)
 
 
