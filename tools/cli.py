@@ -752,6 +752,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_fes_train_parser(sub)
     add_tune_parser(sub)
     add_evaluate_parser(sub)
+    from spinal.tools.papers import add_report_parser
+
+    add_report_parser(sub)
 
     plot = sub.add_parser("plot", help="plot a telemetry log (the finger's as Fig. 5 of its paper)")
     plot.add_argument("telemetry", help="a .tlm file written by `spinal run --telemetry`")
