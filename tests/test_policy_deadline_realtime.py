@@ -61,12 +61,14 @@ def test_a_step_is_given_up_at_its_deadline_and_abandoned_between_nodes(big_step
     call = PolicyCall(policy, 3, 4, StepTiming(budget_ns=1_000_000), "test")
     try:
         call.obs[:] = (120.0, 0.0, 0.0)
+        # The work done is judged in CPU seconds (this process's, every thread's), which a loaded
+        # machine does not stretch; the wait for the deadline in wall seconds, retried with a bound.
         for attempt in range(TRIES):
-            t0 = time.perf_counter()
-            whole = policy.choose(call.obs)  # the whole step, on this thread, for its length now
-            full_s = time.perf_counter() - t0
+            t0, c0 = time.perf_counter(), time.process_time()
+            whole = policy.choose(call.obs)  # the whole step, on this thread
+            full_s, full_cpu = time.perf_counter() - t0, time.process_time() - c0
             assert whole == 1
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             assert call.run(0) == LATE
             waited = time.perf_counter() - t0
             assert call.busy
@@ -74,11 +76,11 @@ def test_a_step_is_given_up_at_its_deadline_and_abandoned_between_nodes(big_step
             while call.poll():
                 assert time.monotonic() < end
                 time.sleep(0.001)
-            abandoned = time.perf_counter() - t0
-            if (waited < full_s / 4 and abandoned < full_s * 3 / 4) or attempt == TRIES - 1:
+            abandoned_cpu = time.process_time() - c0
+            if (waited < full_s / 4 and abandoned_cpu < full_cpu * 3 / 4) or attempt == TRIES - 1:
                 break
         assert waited < full_s / 4, (waited, full_s)
-        assert abandoned < full_s * 3 / 4, (abandoned, full_s)  # aborted after a node, not at the end
+        assert abandoned_cpu < full_cpu * 3 / 4, (abandoned_cpu, full_cpu)  # after a node, not at the end
         quick = PolicyCall(executor(chain(1, n=8)), 3, 4, StepTiming(budget_ns=1_000_000_000), "quick")
         quick.obs[:] = call.obs
         assert quick.run(0) == OK and quick.act.tolist() == [8.0, 250.0, 0.0, 0.0]
