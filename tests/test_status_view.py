@@ -53,6 +53,7 @@ FULL_STATUS: dict[str, Any] = {
     ]
     + [{"t_s": 9.5, "from": "RUNNING", "to": "SAFE", "cause": "FDP encoder stale for 12 ms"}],
     "task": {"switch_travel_cm": 1.234},
+    "rigs": {"finger": {"kind": "finger"}},  # the finger's plug-in draws its task line
 }
 
 
@@ -132,7 +133,7 @@ def test_only_the_last_transitions_are_shown() -> None:
 )
 def test_sparse_or_malformed_status_still_renders(status: dict[str, Any]) -> None:
     text = text_of(render(status))
-    assert "switch travel n/a" in text
+    assert "task —" in text, "no rig kind named: the task fields as they come, no rig's panel"
     if status:
         assert "SAFE" in text and "playback-demo" in text
 

@@ -51,18 +51,6 @@ def _seed(text: str) -> int:
     return value
 
 
-def _parse_can_overrides(values: list[str]) -> dict[str, str]:
-    """`--can ADDRESS` (the only bus) or `--can NAME=ADDRESS` (one of several)."""
-    out: dict[str, str] = {}
-    for v in values:
-        name, sep, address = v.partition("=")
-        if sep and ":" not in name:
-            out[name] = address
-        else:
-            out[""] = v
-    return out
-
-
 EXIT_OK = 0
 EXIT_INTERNAL = 1
 EXIT_REFUSED = 2
@@ -93,13 +81,9 @@ def run_exit_code(summary: dict) -> int:
 def _apply_run_overrides(config, args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from dataclasses import replace
 
-    from spinal.firmware_host.config import ConfigError
+    from spinal.tools.bus_overrides import bus_overrides
 
-    overrides = _parse_can_overrides(args.can or [])
-    if "" in overrides:
-        if len(config.buses) != 1:
-            raise ConfigError("--can ADDRESS needs a single-bus config; use --can NAME=ADDRESS")
-        overrides[config.buses[0].name] = overrides.pop("")
+    overrides = bus_overrides(config, args.can or [])
     if overrides:
         config = config.with_bus_addresses(overrides)
     for spec in config.rigs:
@@ -256,6 +240,13 @@ def _add_child_affinity(summary: dict[str, Any], daemon: Any, *children: Any) ->
     summary["process"], summary["process_described"] = report.as_dict(), report.describe()
 
 
+def plugin_names(kind: str) -> tuple[str, ...]:
+    """A rig kind and its aliases, as its plug-in names them."""
+    from spinal.firmware_host.rigs import plugin
+
+    return plugin(kind).names
+
+
 def cmd_sim_serve(args: argparse.Namespace) -> int:
     from spinal.device_sim.serve import ServeError, ServeOptions, serve
     from spinal.firmware_host.config import ConfigError, load_config
@@ -263,12 +254,12 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
     try:
         if args.config:
             config = load_config(args.config)
-            if args.rig and args.rig not in {r.kind for r in config.rigs} | {r.name for r in config.rigs}:
+            if args.rig and not any(args.rig in (r.name, *plugin_names(r.kind)) for r in config.rigs):
                 raise ConfigError(f"{args.config} has no rig {args.rig!r}")
         elif args.rig:
             from spinal.device_sim.rigs import bench_config
 
-            config = bench_config({"soft": "soft_arm"}.get(args.rig, args.rig))
+            config = bench_config(args.rig)
         else:
             raise ServeError("name a rig (e.g. finger) or give --config CONFIG")
         options = ServeOptions(
@@ -371,44 +362,30 @@ def cmd_policy_keygen(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_policy_demo(args: argparse.Namespace) -> int:
-    from spinal.policies.bundle import BundleError
-    from spinal.policies.schedule import ScheduleError
-    from spinal.tools.default_policy import make_demo_playback
+def _policy_maker(name: str, maker: Any) -> Any:
+    """The handler of `spinal policy NAME` for one rig's default-policy maker."""
 
-    if not 0 < args.duration <= 60:
-        return _fail("policy demo-playback", f"--duration {args.duration}: must be above 0 and at most 60 s")
-    try:
-        sha = make_demo_playback(
-            Path(args.out),
-            gain_ma_per_mm=args.gain,
-            duration_s=args.duration,
-            name=args.name,
-            version=args.policy_version,
-        )
-    except (BundleError, ScheduleError, OSError) as exc:
-        return _fail("policy demo-playback", exc)
-    print(f"wrote {args.out} (payload sha256 {sha})")
-    return 0
+    def run(args: argparse.Namespace) -> int:
+        try:
+            line = maker.make(args)
+        except (ValueError, OSError) as exc:  # config, bundle and payload errors are ValueErrors
+            return _fail(f"policy {name}", exc)
+        print(line)
+        return EXIT_OK
+
+    return run
 
 
-def cmd_policy_fes_pid(args: argparse.Namespace) -> int:
-    from dataclasses import replace
+def _add_policy_makers(pol: Any) -> None:
+    """`spinal policy NAME` for every installed rig's default-policy makers."""
+    from spinal.firmware_host.rigs import plugins
 
-    from spinal.firmware_host.config import ConfigError, load_config
-    from spinal.tools.fes_default_policy import HandGains, write_fes_pid
-
-    try:
-        spec = load_config(args.config).rig_for_kind("fes_elbow")
-        if spec is None:
-            raise ConfigError(f"{args.config} has no fes_elbow rig")
-        chosen = {g: getattr(args, g) for g in ("kp", "ki", "kd") if getattr(args, g) is not None}
-        sha = write_fes_pid(spec, Path(args.out), replace(HandGains(), **chosen))  # type: ignore[arg-type]
-    except (ConfigError, ValueError, OSError) as exc:
-        print(f"spinal policy fes-pid: {exc}", file=sys.stderr)
-        return 2
-    print(f"wrote {args.out} (payload sha256 {sha})")
-    return 0
+    for p in plugins():
+        for name, ref in p.default_policies.items():
+            maker = ref.load()
+            sub = pol.add_parser(name, help=f"{maker.help} ({p.kind})", formatter_class=_Formatter)
+            maker.add_arguments(sub)
+            sub.set_defaults(func=_policy_maker(name, maker))
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -597,30 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
     keygen = pol.add_parser("keygen", help="make an Ed25519 key pair: KEY (private, 0600) and KEY.pub")
     keygen.add_argument("--out", required=True, help="private key path; the public key goes to OUT.pub")
     keygen.set_defaults(func=cmd_policy_keygen)
-    demo = pol.add_parser(
-        "demo-playback",
-        help="record the demonstration on the emulator and write the constant-gain playback policy",
-    )
-    demo.add_argument("--out", required=True, help="policy file to write")
-    demo.add_argument("--gain", type=float, default=180.0, help="constant gain, mA per mm")
-    demo.add_argument("--duration", type=float, default=2.0, help="demonstration length (s)")
-    demo.add_argument("--name", default="finger-demo-playback", help="the policy's name in its manifest")
-    demo.add_argument(
-        "--version", dest="policy_version", default="1", help="the policy's version in its manifest"
-    )
-    demo.set_defaults(func=cmd_policy_demo)
-    fes_pid = pol.add_parser(
-        "fes-pid",
-        help="write the FES rig's default PID policy (seed 003 Eq. 5, gains picked by hand) for a config",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    fes_pid.add_argument("--config", required=True, help="config with the fes_elbow rig (subject, caps)")
-    fes_pid.add_argument("--out", required=True)
-    for gain, what in (("kp", "Δe"), ("ki", "e"), ("kd", "Δ²e")):
-        fes_pid.add_argument(
-            f"--{gain}", type=float, help=f"µs per degree of {what}, per step (default: the hand-picked one)"
-        )
-    fes_pid.set_defaults(func=cmd_policy_fes_pid)
+    _add_policy_makers(pol)
 
     from spinal.tools.upload import add_upload_parser
 

@@ -12,15 +12,12 @@ from spinal.firmware_host.config_schema import Key, Section
 
 
 def rig_kind_sections() -> Iterator[tuple[str, tuple[Section, ...]]]:
-    """Every installed rig kind that documents its sections, with them."""
-    import importlib
-
+    """Every rig kind spinal itself brings, with its sections (an installed rig documents its own)."""
     from spinal.firmware_host import rigs
 
-    for kind in rigs.known_kinds():
-        sections = getattr(importlib.import_module(f"{rigs.__name__}.{kind}"), "SECTIONS", None)
-        if sections:  # a kind whose config is not installed yet has none to document
-            yield kind, tuple(sections)
+    for p in rigs.plugins():
+        if rigs.distribution(p.kind) == "spinal" and p.sections:
+            yield p.kind, tuple(p.sections)
 
 
 def _cell(text: str) -> str:

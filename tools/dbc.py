@@ -1,14 +1,16 @@
 """`spinal dbc CONFIG`: the DBC for the boards a config puts on a CAN bus, for cantools and CAN tools.
 
-ODrive's DBC describes node 0; node n's messages are the same with n << 5 added to each id. This
-writes one message set per tendon board (named after its tendon, `FDP_Heartbeat`), the Get_Version
-answer the shipped subset lacks, and the task board's switch position, so `cantools decode` and
-SavvyCAN-style viewers read a `--can-log` of that bus by name.
+Each rig's plug-in writes the messages of its boards on the bus (its `device_tables["dbc"]`); this joins
+them and refuses ids two boards share. ODrive's DBC describes node 0; node n's messages are the same with
+n << 5 added to each id: `odrive_node` writes one such set (named after the axis, `FDP_Heartbeat`) with
+the Get_Version answer the shipped subset lacks, for any rig on ODrive boards. `cantools decode` and
+SavvyCAN-style viewers then read a `--can-log` of that bus by name.
 """
 
 from __future__ import annotations
 
 import copy
+from functools import cache
 from pathlib import Path
 
 import cantools
@@ -17,9 +19,9 @@ from cantools.database.can import Database, Message, Node, Signal
 from spinal.firmware_host.config import DaemonConfig
 from spinal.firmware_host.protocols import cansimple as cs
 from spinal.firmware_host.rig import ConfigError
+from spinal.firmware_host.rigs import plugin
 
 ODRIVE_DBC = Path(cs.__file__).parent / "dbc" / "odrive_cansimple.dbc"
-TASK_BOARD_DBC = Path(cs.__file__).parents[1] / "rigs" / "finger" / "task_board.dbc"
 HOST = "Master"
 
 # Get_Version as ODrive's 0.6 documentation lays it out: eight u8 fields, ODrive → host.
@@ -35,7 +37,8 @@ _VERSION_FIELDS = (
 )
 
 
-def _load(path: Path) -> Database:
+def load_dbc(path: Path) -> Database:
+    """A DBC file as a cantools Database."""
     db = cantools.database.load_file(path)
     assert isinstance(db, Database)
     return db
@@ -46,18 +49,25 @@ def _version_message(sender: str) -> Message:
     return Message(cs.GET_VERSION, "Axis0_Get_Version", 8, signals, senders=[sender])
 
 
-def _node_messages(base: list[Message], tendon: str, node: int) -> tuple[str, list[Message]]:
-    board = f"ODrive_{tendon}"
+@cache
+def _odrive_axis0() -> tuple[Message, ...]:
+    """ODrive's node-0 messages and Get_Version (copied, never changed, by `odrive_node`)."""
+    return (*load_dbc(ODRIVE_DBC).messages, _version_message("ODrive_Axis0"))
+
+
+def odrive_node(axis: str, node: int, what: str) -> tuple[Node, list[Message]]:
+    """One ODrive axis's CANSimple messages at its node id, named after the axis (`what` is its comment)."""
+    board = f"ODrive_{axis}"
     out = []
-    for m in base:
+    for m in _odrive_axis0():
         msg = copy.deepcopy(m)
         msg.frame_id = m.frame_id + (node << 5)
-        msg.name = m.name.replace("Axis0", tendon, 1)
+        msg.name = m.name.replace("Axis0", axis, 1)
         msg.senders[:] = [board if s == "ODrive_Axis0" else s for s in m.senders]
         for sig in msg.signals:
             sig.receivers[:] = [board if r == "ODrive_Axis0" else r for r in sig.receivers]
         out.append(msg)
-    return board, out
+    return Node(board, comment=f"{what}, CAN node {node}"), out
 
 
 def can_buses(config: DaemonConfig) -> list[str]:
@@ -73,23 +83,16 @@ def build_dbc(config: DaemonConfig, bus: str | None = None) -> Database:
         bus = names[0]
     elif bus not in names:
         raise ConfigError(f"--bus {bus!r}: not a CAN bus of this config ({names})")
-    odrive = _load(ODRIVE_DBC)
-    base = [*odrive.messages, _version_message("ODrive_Axis0")]
     messages: list[Message] = []
     nodes = [Node(HOST, comment="the spinal daemon")]
     for rig in config.rigs:
-        if rig.kind != "finger":
-            raise ConfigError(f"rig {rig.name}: no DBC for rig kind {rig.kind!r} (finger only)")
-        for t in rig.tendons:  # type: ignore[attr-defined]
-            if t.bus != bus:
-                continue
-            board, msgs = _node_messages(base, t.name, t.node_id)
-            nodes.append(Node(board, comment=f"ODrive axis driving tendon {t.name}, CAN node {t.node_id}"))
-            messages += msgs
-        if rig.task_board_bus == bus:  # type: ignore[attr-defined]
-            task = _load(TASK_BOARD_DBC)
-            nodes.append(Node("Task_Board", comment="switch potentiometer board, node 63"))
-            messages += task.messages
+        ref = plugin(rig.kind).device_tables.get("dbc")
+        if ref is not None:
+            rig_nodes, rig_messages = ref.load()(rig, bus)
+            nodes += rig_nodes
+            messages += rig_messages
+        elif any(b.name == bus for b in rig.buses()):
+            raise ConfigError(f"rig {rig.name}: no DBC for rig kind {rig.kind!r} (its plug-in writes none)")
     ids = [m.frame_id for m in messages]
     clash = sorted({i for i in ids if ids.count(i) > 1})
     if clash:

@@ -27,7 +27,7 @@ STATUS_TIMEOUT_S = 3.0
 MISSING = "—"
 
 
-def _get(data: Any, *keys: str) -> Any:
+def field_of(data: Any, *keys: str) -> Any:
     """`data[k1][k2]...`, or None where a level is missing or not a map."""
     for key in keys:
         if not isinstance(data, dict):
@@ -36,7 +36,7 @@ def _get(data: Any, *keys: str) -> Any:
     return data
 
 
-def _num(value: Any, spec: str = ".1f") -> str:
+def number(value: Any, spec: str = ".1f") -> str:
     """A number formatted with `spec`, or a dash for anything that is not one."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         return MISSING
@@ -78,7 +78,7 @@ def _header(status: dict[str, Any]) -> Text:
         ("  mode ", "dim"),
         _text(status.get("mode")),
         ("  tick ", "dim"),
-        _num(status.get("tick"), "d"),
+        number(status.get("tick"), "d"),
         ("  uptime ", "dim"),
         _duration(status.get("uptime_s")),
     )
@@ -86,13 +86,13 @@ def _header(status: dict[str, Any]) -> Text:
 
 def _loop_table(loop: Any) -> Table:
     """Deadline misses and the timing percentiles that predict them."""
-    missed = _get(loop, "missed_deadlines")
+    missed = field_of(loop, "missed_deadlines")
     table = Table(
         title=Text.assemble(
             "loop: ",
-            _num(_get(loop, "ticks"), "d"),
+            number(field_of(loop, "ticks"), "d"),
             " ticks, ",
-            (_num(missed, "d"), "bold red" if isinstance(missed, int) and missed > 0 else ""),
+            (number(missed, "d"), "bold red" if isinstance(missed, int) and missed > 0 else ""),
             " missed deadlines",
         ),
         title_justify="left",
@@ -103,8 +103,8 @@ def _loop_table(loop: Any) -> Table:
     for column in ("p50", "p99", "p99.9", "max"):
         table.add_column(column, justify="right")
     for label, key in (("wake lateness", "lateness_us"), ("tick cost", "exec_us")):
-        h = _get(loop, key)
-        table.add_row(label, *(_num(_get(h, q)) for q in ("p50", "p99", "p999", "max")))
+        h = field_of(loop, key)
+        table.add_row(label, *(number(field_of(h, q)) for q in ("p50", "p99", "p999", "max")))
     return table
 
 
@@ -121,7 +121,7 @@ def _policy_table(status: dict[str, Any]) -> Table:
             _text(active.get("version")),
             _text(active.get("kind")),
             _sha(active.get("sha256")),
-            f"since tick {_num(active.get('since_tick'), 'd')}",
+            f"since tick {number(active.get('since_tick'), 'd')}",
         )
     else:
         table.add_row("active", Text("none", style="dim"))
@@ -133,7 +133,7 @@ def _policy_table(status: dict[str, Any]) -> Table:
             _text(shadow.get("version")),
             _text(shadow.get("kind")),
             _sha(shadow.get("sha256")),
-            f"{_num(shadow.get('ticks_compared'), 'd')} ticks compared",
+            f"{number(shadow.get('ticks_compared'), 'd')} ticks compared",
         )
     if status.get("previous"):
         table.add_row(
@@ -154,9 +154,9 @@ def _divergence(shadow: dict[str, Any]) -> Group:
     line = Text.assemble(
         ("shadow divergence ", "dim"),
         "mean ",
-        _num(shadow.get("mean_abs_diff")),
+        number(shadow.get("mean_abs_diff")),
         f"{unit}, max ",
-        _num(shadow.get("max_abs_diff")),
+        number(shadow.get("max_abs_diff")),
         unit,
     )
     if not isinstance(per_action, dict) or not per_action:
@@ -168,7 +168,7 @@ def _divergence(shadow: dict[str, Any]) -> Group:
     for name in names:
         table.add_column(name.removesuffix(f".{signal}") if shared else name, justify="right")
     table.add_row(
-        "", *(Text(_num(v), style="bold yellow" if k == worst else "") for k, v in per_action.items())
+        "", *(Text(number(v), style="bold yellow" if k == worst else "") for k, v in per_action.items())
     )
     return Group(line, table)
 
@@ -183,25 +183,32 @@ def _transitions(transitions: list[Any]) -> Table:
     for t in recent:
         to = _text(t.get("to"))
         table.add_row(
-            _num(t.get("t_s"), ".3f"),
+            number(t.get("t_s"), ".3f"),
             Text.assemble(_text(t.get("from")), " → ", (to, _colour(t.get("to")))),
             _text(t.get("cause")),
         )
     return table
 
 
-def _task(view: dict[str, Any]) -> Text:
-    """The rig's task outcome: the finger's switch travel, or whatever another rig kind reports."""
+def _task(view: dict[str, Any]) -> RenderableType:
+    """The rig's task outcome, as the rig's plug-in shows it (the finger's switch travel); a rig kind
+    this install does not have, or one without a panel, gets its task fields as they come."""
+    kind = view.get("kind")
+    panel = None
+    if isinstance(kind, str):
+        from spinal.firmware_host.rig import ConfigError
+        from spinal.firmware_host.rigs import plugin
+
+        try:
+            panel = plugin(kind).status_panel
+        except ConfigError:  # a daemon's rig this machine has not installed
+            panel = None
+    if panel is not None:
+        return panel.load()(view)  # type: ignore[no-any-return]
     task = view.get("task")
-    if view.get("kind", "finger") != "finger":
-        items = task.items() if isinstance(task, dict) else []
-        shown = ", ".join(f"{k} {_num(v, 'g') if not isinstance(v, list) else v}" for k, v in items)
-        return Text.assemble(("task ", "dim"), shown or MISSING)
-    travel_text = _num(_get(view, "task", "switch_travel_cm"), ".2f")
-    return Text.assemble(
-        ("switch travel ", "dim"),
-        "n/a (no switch readings)" if travel_text == MISSING else f"{travel_text} cm",
-    )
+    items = task.items() if isinstance(task, dict) else []
+    shown = ", ".join(f"{k} {number(v, 'g') if not isinstance(v, list) else v}" for k, v in items)
+    return Text.assemble(("task ", "dim"), shown or MISSING)
 
 
 def _rig_parts(view: dict[str, Any]) -> list[RenderableType]:
@@ -219,7 +226,7 @@ def _rig_parts(view: dict[str, Any]) -> list[RenderableType]:
 
 def _rig_panel(name: str, view: dict[str, Any]) -> Panel:
     title = Text.assemble(f"{name} ", (_text(view.get("state")), f"bold {_colour(view.get('state'))}"))
-    title.append(f"  {_text(view.get('kind'))}, tick {_num(view.get('tick'), 'd')}", style="dim")
+    title.append(f"  {_text(view.get('kind'))}, tick {number(view.get('tick'), 'd')}", style="dim")
     return Panel(
         Group(*_rig_parts(view)),
         title=title,

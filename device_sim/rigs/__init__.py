@@ -1,14 +1,12 @@
-"""The emulator's rig registry: each rig kind is a folder here, as in `firmware_host/rigs/`.
+"""The emulator's side of the rig registry: each rig's plug-in names its `build_emulator` and bench.
 
-A rig package exports `build_emulator(spec, endpoints) -> Emulator`; an `Emulator` is the bench for
+A rig's `build_emulator(spec, endpoints, seed) -> Emulator` builds the bench for
 one rig: `advance_to(t_ns)` steps its physics and boards, `fault(request)` injects a fault,
 `reset()` puts the bench back home with its boards rebooted, `close()` lets go of its buses.
 """
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -41,24 +39,28 @@ class Endpoints:
     serial: Callable[[str], Any]
 
 
-def known_kinds() -> list[str]:
-    return sorted(m.name for m in pkgutil.iter_modules(__path__) if m.ispkg)
+def _emulator_of(kind: str) -> Any:
+    """The emulator part of a rig's plug-in; a rig without one is refused with those that have one."""
+    from spinal.firmware_host.rig import ConfigError
+    from spinal.firmware_host.rigs import plugin, plugins
+
+    try:
+        found = plugin(kind)
+    except ConfigError:
+        found = None
+    if found is None or found.emulator is None or found.bench is None:
+        emulated = sorted(name for p in plugins() if p.emulator is not None for name in p.names)
+        raise ValueError(f"no emulator for rig kind {kind!r}; emulated rigs: {emulated}")
+    return found
 
 
 def bench_config(kind: str) -> Any:
-    """The emulated bench's own default wiring for a rig kind (`device_sim/rigs/<kind>/bench.toml`)."""
-    from pathlib import Path
-
+    """The emulated bench's own default wiring for a rig kind or alias (its plug-in's bench TOML)."""
     from spinal.firmware_host.config import load_config
 
-    if kind not in known_kinds():
-        raise ValueError(f"no emulator for rig kind {kind!r}; emulated rigs: {known_kinds()}")
-    return load_config(Path(__file__).parent / kind / "bench.toml")
+    return load_config(_emulator_of(kind).bench.load())
 
 
 def build_emulator(spec: RigSpec, endpoints: Endpoints, seed: int | None = None) -> Emulator:
-    """The emulated bench for a configured rig."""
-    if spec.kind not in known_kinds():
-        raise ValueError(f"no emulator for rig kind {spec.kind!r}; emulated rigs: {known_kinds()}")
-    module = importlib.import_module(f"{__name__}.{spec.kind}")
-    return module.build_emulator(spec, endpoints, seed)
+    """The emulated bench for a configured rig, built by its plug-in."""
+    return _emulator_of(spec.kind).emulator.load()(spec, endpoints, seed)  # type: ignore[no-any-return]

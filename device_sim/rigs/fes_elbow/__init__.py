@@ -8,9 +8,12 @@ muscles, the subject's table entry) comes from the plant's own model and subject
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from spinal.device_sim.rigs.fes_elbow.rig import FesRig, FesRigConfig
+
+BENCH = Path(__file__).with_name("bench.toml")  # the emulated bench's own default wiring
 
 
 def rig_config(spec: Any, seed: int | None = None) -> FesRigConfig:

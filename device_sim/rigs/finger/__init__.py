@@ -6,10 +6,13 @@ them on its boards; the motor constants and everything physical come from the mo
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from spinal.device_sim.boards.odrive_board import BoardConfig
 from spinal.device_sim.rigs.finger.rig import FingerRig, FingerRigConfig
+
+BENCH = Path(__file__).with_name("bench.toml")  # the emulated bench's own default wiring
 
 
 def rig_config(spec: Any, seed: int | None = None) -> FingerRigConfig:

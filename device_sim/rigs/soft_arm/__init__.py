@@ -6,9 +6,12 @@ module's physics and the devices' control tables come from their own model and d
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from spinal.device_sim.rigs.soft_arm.rig import SoftArmRig, SoftArmRigConfig
+
+BENCH = Path(__file__).with_name("bench.toml")  # the emulated bench's own default wiring
 
 
 def rig_config(spec: Any, seed: int | None = None) -> SoftArmRigConfig:

@@ -1,0 +1,16 @@
+"""The soft arm's plug-in: its config and its emulated bench (its verbs stay in `spinal identify soft`...)."""
+
+from __future__ import annotations
+
+from spinal.firmware_host.plugin import Ref, RigPlugin
+from spinal.firmware_host.rigs.soft_arm.spec import SECTIONS, parse
+
+PLUGIN = RigPlugin(
+    kind="soft_arm",
+    aliases=("soft",),
+    summary="the soft manipulator module: servos, valves, tracker and probe on one Dynamixel bus (50 Hz)",
+    sections=SECTIONS,
+    parse=parse,
+    emulator=Ref("spinal.device_sim.rigs.soft_arm:build_emulator"),
+    bench=Ref("spinal.device_sim.rigs.soft_arm:BENCH"),
+)
