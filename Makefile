@@ -6,10 +6,12 @@ STAMP  := $(VENV)/.spinal-installed
 
 .PHONY: run test test-slow lint bench bench-quick docs clean mutation
 
-$(STAMP): pyproject.toml
+# The example rig is its own distribution (docs/add-a-rig.md): installed beside spinal, found by its entry point.
+$(STAMP): pyproject.toml examples/pendulum/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e examples/pendulum
 	touch $(STAMP)
 
 run: $(STAMP)
