@@ -376,6 +376,13 @@ def _policy_maker(name: str, maker: Any) -> Any:
     return run
 
 
+def _emulated_rigs() -> list[str]:
+    """Every installed rig with an emulated bench, by kind and alias."""
+    from spinal.firmware_host.rigs import plugins
+
+    return sorted(name for p in plugins() if p.emulator is not None for name in p.names)
+
+
 def _add_policy_makers(pol: Any) -> None:
     """`spinal policy NAME` for every installed rig's default-policy makers."""
     from spinal.firmware_host.rigs import plugins
@@ -510,7 +517,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.add_argument("--telemetry", metavar="PATH", help="write the per-tick telemetry log here")
-    run.add_argument("--plot", metavar="PNG", help="plot torques, lengths and switch (needs --telemetry)")
+    run.add_argument("--plot", metavar="PNG", help="plot the run as its rig lays it out (needs --telemetry)")
     run.add_argument("--can-log", metavar="PATH", help="record every CAN frame (candump .log, .asc, .blf...)")
     run.add_argument(
         "--can",
@@ -539,7 +546,11 @@ def build_parser() -> argparse.ArgumentParser:
         "naming them, then serves until killed. Requests are JSON lines on stdin: faults, e.g. "
         '{"board": "FDP", "fault": "drop", "cmd": "encoder"}, and {"request": "reset"}.',
     )
-    serve.add_argument("rig", nargs="?", help="rig kind to emulate with its bench defaults, e.g. finger")
+    serve.add_argument(
+        "rig",
+        nargs="?",
+        help=f"rig kind or alias to emulate with its bench defaults: {', '.join(_emulated_rigs())}",
+    )
     serve.add_argument("--config", help="wire the bench as this daemon config says (every rig in it)")
     serve.add_argument("--can", metavar="ADDRESS", help="python-can address to serve on instead of a pty")
     serve.add_argument("--pty", action="store_true", help="present USB adapters on new ptys")
@@ -601,7 +612,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_tune_parser(sub)
     add_evaluate_parser(sub)
 
-    plot = sub.add_parser("plot", help="plot a telemetry log (the finger's as Fig. 5 of its paper)")
+    plot = sub.add_parser("plot", help="plot a telemetry log in the panels its rig put in its header")
     plot.add_argument("telemetry", help="a .tlm file written by `spinal run --telemetry`")
     plot.add_argument("--out", required=True, help="image to write (.png, .pdf, .svg)")
     plot.set_defaults(func=cmd_plot)
@@ -649,8 +660,8 @@ def build_parser() -> argparse.ArgumentParser:
     dbc = sub.add_parser(
         "dbc",
         help="write the DBC for the boards a config puts on a CAN bus (for cantools, CAN viewers)",
-        description="ODrive's CANSimple messages for every tendon's node (node 0's ids + node << 5, named "
-        "after the tendon), Get_Version, and the task board's switch position. "
+        description="The messages of every board a config puts on the bus, each rig's plug-in writing its "
+        "own (ODrive boards: CANSimple at node 0's ids + node << 5, named after the axis, and Get_Version). "
         "Decode a --can-log with it: python -m cantools decode FILE.dbc < finger.log",
     )
     dbc.add_argument("config", help="TOML config, e.g. configs/finger.toml")
