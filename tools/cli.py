@@ -596,21 +596,11 @@ def build_parser() -> argparse.ArgumentParser:
     from spinal.tools.control_cmd import add_control_parser
 
     add_control_parser(sub)
-    from spinal.tools.soft_cli import add_soft_parsers
+    from spinal.firmware_host.rigs import plugins
 
-    add_soft_parsers(sub)
-    from spinal.tools.train_cli import add_train_parser
-
-    add_train_parser(sub)
-    from spinal.tools.fes.cli_evaluate import add_evaluate_parser
-    from spinal.tools.fes.cli_sysid import add_sysid_parser
-    from spinal.tools.fes.cli_train import add_train_parser as add_fes_train_parser
-    from spinal.tools.fes.cli_tune import add_tune_parser
-
-    add_sysid_parser(sub)
-    add_fes_train_parser(sub)
-    add_tune_parser(sub)
-    add_evaluate_parser(sub)
+    for rig in plugins():  # each rig's own verbs (train, identify, evaluate ...), as its plug-in adds them
+        if rig.cli is not None:
+            rig.cli.load()(sub)
 
     plot = sub.add_parser("plot", help="plot a telemetry log in the panels its rig put in its header")
     plot.add_argument("telemetry", help="a .tlm file written by `spinal run --telemetry`")

@@ -15,4 +15,5 @@ PLUGIN = RigPlugin(
     bench=Ref("spinal.device_sim.rigs.fes_elbow:BENCH"),
     default_policies={"fes-pid": Ref("spinal.tools.rigs.fes_elbow.policies:FES_PID")},
     doctor=Ref("spinal.tools.rigs.fes_elbow.doctor:bus_checks"),
+    cli=Ref("spinal.tools.rigs.fes_elbow.cli:add_parsers"),
 )

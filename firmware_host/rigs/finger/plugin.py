@@ -17,4 +17,5 @@ PLUGIN = RigPlugin(
     doctor=Ref("spinal.tools.rigs.finger.doctor:bus_checks"),
     device_tables={"dbc": Ref("spinal.tools.rigs.finger.dbc:dbc_boards")},
     status_panel=Ref("spinal.tools.rigs.finger.status:task_line"),
+    cli=Ref("spinal.tools.train_cli:add_train_parser"),
 )

@@ -1,4 +1,4 @@
-"""The soft arm's plug-in: its config and its emulated bench (its verbs stay in `spinal identify soft`...)."""
+"""The soft arm's plug-in: its config, its emulated bench and its verbs (identify, train sarsa, evaluate)."""
 
 from __future__ import annotations
 
@@ -13,4 +13,5 @@ PLUGIN = RigPlugin(
     parse=parse,
     emulator=Ref("spinal.device_sim.rigs.soft_arm:build_emulator"),
     bench=Ref("spinal.device_sim.rigs.soft_arm:BENCH"),
+    cli=Ref("spinal.tools.soft_cli:add_soft_parsers"),
 )
