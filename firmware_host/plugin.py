@@ -63,6 +63,7 @@ class RigPlugin:
     summary: str  # one line for --help and `spinal config reference`
     sections: tuple[Section, ...]  # its config sections
     parse: Callable[..., RigSpec]  # (table, base_dir, where, base_hz, buses) -> RigSpec
+    runtime: Ref | None = None  # build(spec, ctx) -> RigRuntime: driver, limiter and metrics on its ports
     action_heads: Mapping[str, Ref] = field(default_factory=dict)  # generic policy kind -> its head
     emulator: Ref | None = None  # build_emulator(spec, endpoints, seed) -> Emulator
     bench: Ref | None = None  # the Path of its emulated bench's TOML config

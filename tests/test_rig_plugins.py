@@ -35,9 +35,9 @@ def test_the_built_in_rigs_are_found_by_their_entry_points() -> None:
 @pytest.mark.parametrize("kind", sorted(BUILT_IN))
 def test_every_reference_of_a_built_in_rig_loads(kind: str) -> None:
     p = rigs.plugin(kind)
-    refs = [r for r in (p.emulator, p.bench, p.doctor, p.status_panel, p.cli) if r is not None]
+    refs = [r for r in (p.runtime, p.emulator, p.bench, p.doctor, p.status_panel, p.cli) if r is not None]
     refs += [*p.default_policies.values(), *p.device_tables.values()]
-    assert p.emulator is not None and p.bench is not None
+    assert p.runtime is not None and p.emulator is not None and p.bench is not None
     for ref in refs:
         ref.load()
     assert Path(p.bench.load()).is_file()

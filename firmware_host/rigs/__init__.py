@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from spinal.firmware_host.plugin import RigPlugin
-from spinal.firmware_host.rig import ConfigError, RigSpec
+from spinal.firmware_host.rig import BuildContext, ConfigError, RigRuntime, RigSpec
 
 GROUP = "spinal.rigs"
 
@@ -93,3 +93,11 @@ def parse_rig(
 ) -> RigSpec:
     """Parse and check one rig's sections (`table["rig"]` plus the sections it owns)."""
     return plugin(table["rig"].get("kind"), where).parse(table, base_dir, where, base_hz, buses)
+
+
+def build_runtime(spec: RigSpec, ctx: BuildContext) -> RigRuntime:
+    """A configured rig built on its opened ports by its plug-in (the spec stays data and checks)."""
+    ref = plugin(spec.kind).runtime
+    if ref is None:
+        raise ConfigError(f"rig {spec.name}: the plug-in of rig kind {spec.kind!r} builds no runtime")
+    return ref.load()(spec, ctx)  # type: ignore[no-any-return]

@@ -11,6 +11,7 @@ PLUGIN = RigPlugin(
     summary="a one-joint pendulum on one ODrive axis over CANSimple (100 Hz), from spinal-pendulum",
     sections=SECTIONS,
     parse=parse,
+    runtime=Ref("spinal_pendulum.runtime:build_pendulum"),
     emulator=Ref("spinal_pendulum.emulator:build_emulator"),
     bench=Ref("spinal_pendulum.emulator:BENCH"),
     default_policies={"pendulum-steps": Ref("spinal_pendulum.tools:STEPS")},

@@ -185,9 +185,9 @@ class PendulumSpec(RigSpec):
         return narrow(self.rig_limits(), envelope, unit="Nm")
 
     def build(self, ctx: BuildContext) -> RigRuntime:
-        from spinal_pendulum.runtime import build_pendulum
+        from spinal.firmware_host.rigs import build_runtime
 
-        return build_pendulum(self, ctx)
+        return build_runtime(self, ctx)
 
 
 def parse(

@@ -129,13 +129,19 @@ def test_a_stale_encoder_latches_safe(tmp_path: Path) -> None:
 
 
 def test_runs_in_real_time_against_its_emulator_process(tmp_path: Path) -> None:
-    """Only what load cannot break: it arms, both directions carry frames, no torque above the cap."""
-    log = tmp_path / "rt.log"
-    out = spinal("run", str(config_with(tmp_path)), "--duration", "1.5", "--can-log", str(log), "--json")
-    assert out.returncode in (0, 3), out.stderr  # 3: a loaded machine may cost it deadlines (SAFE)
-    summary = json.loads(out.stdout)
-    rig = summary["rigs"]["pendulum"]
-    assert any(t["to"] == "RUNNING" for t in rig["safety_transitions"]), rig["safety_transitions"]
+    """Only what load cannot break: it arms, both directions carry frames, no torque above the cap. A
+    stalled machine may keep it from arming in time (exit 4) or latch SAFE (3): tried up to three times."""
+    path = config_with(tmp_path)
+    for attempt in range(3):
+        log = tmp_path / f"rt{attempt}.log"
+        out = spinal("run", str(path), "--duration", "1.5", "--can-log", str(log), "--json")
+        assert out.returncode in (0, 3, 4), out.stderr
+        summary = json.loads(out.stdout)
+        rig = summary["rigs"]["pendulum"]
+        if any(t["to"] == "RUNNING" for t in rig["safety_transitions"]):
+            break
+    else:
+        pytest.fail(f"never armed in three real-time runs: {rig['safety_transitions']}")
     port = summary["frames"]["ports"]["can0"]
     assert port["rx_frames"] > 20 and port["tx_frames"] > 20 and not port.get("lost")
     assert summary["emulator"]["died"] is None

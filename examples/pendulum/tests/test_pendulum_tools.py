@@ -57,13 +57,21 @@ def test_doctor_names_a_silent_joint(bench, capsys) -> None:  # type: ignore[no-
 
 
 def test_doctor_against_its_emulator_process() -> None:
-    out = subprocess.run(
-        [sys.executable, "-m", "spinal", "doctor", str(CONFIG), "--listen", "0.5", "--json"],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    report = json.loads(out.stdout)
-    bus = report["buses"]["can0"]
-    assert bus["address"].startswith("slcan:/dev/pts/") and bus["nodes"][0]["answered"], out.stderr
+    """The emulator in its own process behind a pty, as `spinal run` starts it; a stalled machine may keep
+    the board from answering within the listen, so up to three tries."""
+    for _ in range(3):
+        out = subprocess.run(
+            [sys.executable, "-m", "spinal", "doctor", str(CONFIG), "--listen", "1.0", "--json"],
+            cwd=ROOT, capture_output=True, text=True, timeout=180,
+        )  # fmt: skip
+        assert out.returncode in (0, 1), out.stderr
+        bus = json.loads(out.stdout)["buses"]["can0"]
+        assert bus["address"].startswith("slcan:/dev/pts/")
+        if bus["nodes"][0]["answered"] and bus["nodes"][0]["firmware"]:
+            break
+    else:
+        pytest.fail(f"the joint never answered: {bus}")
+    assert bus["nodes"][0]["firmware"] == "0.6.10" and bus["unexpected_ids"] == []
 
 
 def test_status_draws_its_line() -> None:

@@ -11,6 +11,7 @@ PLUGIN = RigPlugin(
     summary="the FES elbow: a ScienceMode 4 stimulator on serial and a CANopen exoskeleton board (25 Hz)",
     sections=SECTIONS,
     parse=parse,
+    runtime=Ref("spinal.firmware_host.rigs.fes_elbow.runtime:build_fes"),
     emulator=Ref("spinal.device_sim.rigs.fes_elbow:build_emulator"),
     bench=Ref("spinal.device_sim.rigs.fes_elbow:BENCH"),
     default_policies={"fes-pid": Ref("spinal.tools.rigs.fes_elbow.policies:FES_PID")},

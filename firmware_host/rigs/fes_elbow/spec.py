@@ -415,9 +415,9 @@ class FesSpec(RigSpec):
         return FesLimits(narrow(rig.actions, env), bool(co))
 
     def build(self, ctx: BuildContext) -> RigRuntime:
-        from spinal.firmware_host.rigs.fes_elbow.runtime import build_fes
+        from spinal.firmware_host.rigs import build_runtime
 
-        return build_fes(self, ctx)
+        return build_runtime(self, ctx)
 
 
 def parse(

@@ -11,6 +11,7 @@ PLUGIN = RigPlugin(
     summary="the ACT index finger: six ODrive tendon axes and the switch's task board on CAN (200 Hz)",
     sections=SECTIONS,
     parse=parse,
+    runtime=Ref("spinal.firmware_host.rigs.finger.runtime:build_finger"),
     emulator=Ref("spinal.device_sim.rigs.finger:build_emulator"),
     bench=Ref("spinal.device_sim.rigs.finger:BENCH"),
     default_policies={"demo-playback": Ref("spinal.tools.rigs.finger.policies:DEMO_PLAYBACK")},

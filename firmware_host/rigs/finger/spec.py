@@ -382,9 +382,9 @@ class FingerSpec(RigSpec):
         return narrow(self.rig_limits(), env, unit="mA")
 
     def build(self, ctx: BuildContext) -> RigRuntime:
-        from spinal.firmware_host.rigs.finger.runtime import build_finger
+        from spinal.firmware_host.rigs import build_runtime
 
-        return build_finger(self, ctx)
+        return build_runtime(self, ctx)
 
 
 def _tendons(raw: Any, where: str, bus_names: set[str]) -> tuple[TendonConfig, ...]:

@@ -11,6 +11,7 @@ PLUGIN = RigPlugin(
     summary="the soft manipulator module: servos, valves, tracker and probe on one Dynamixel bus (50 Hz)",
     sections=SECTIONS,
     parse=parse,
+    runtime=Ref("spinal.firmware_host.rigs.soft_arm.runtime:build_soft_arm"),
     emulator=Ref("spinal.device_sim.rigs.soft_arm:build_emulator"),
     bench=Ref("spinal.device_sim.rigs.soft_arm:BENCH"),
     cli=Ref("spinal.tools.soft_cli:add_soft_parsers"),

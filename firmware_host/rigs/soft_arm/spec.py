@@ -334,9 +334,9 @@ class SoftArmSpec(RigSpec):
         return narrow(self.rig_limits(), envelope)
 
     def build(self, ctx: BuildContext) -> RigRuntime:
-        from spinal.firmware_host.rigs.soft_arm.runtime import build_soft_arm
+        from spinal.firmware_host.rigs import build_runtime
 
-        return build_soft_arm(self, ctx)
+        return build_runtime(self, ctx)
 
 
 def _ids(where: str, d: Mapping[str, Any]) -> None:
