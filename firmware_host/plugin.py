@@ -60,21 +60,17 @@ class RigPlugin:
 
     kind: str  # "finger"
     aliases: tuple[str, ...]  # ("soft",) for soft_arm, ("fes",) for fes_elbow
-    summary: str  # one line for --help and `spinal config reference`
+    summary: str  # one line for `spinal config reference`
     sections: tuple[Section, ...]  # its config sections
     parse: Callable[..., RigSpec]  # (table, base_dir, where, base_hz, buses) -> RigSpec
     runtime: Ref | None = None  # build(spec, ctx) -> RigRuntime: driver, limiter and metrics on its ports
-    action_heads: Mapping[str, Ref] = field(default_factory=dict)  # generic policy kind -> its head
     emulator: Ref | None = None  # build_emulator(spec, endpoints, seed) -> Emulator
     bench: Ref | None = None  # the Path of its emulated bench's TOML config
-    fault_kinds: Ref | None = None  # the fault names its emulator takes
     default_policies: Mapping[str, Ref] = field(default_factory=dict)  # name -> PolicyMaker
     doctor: Ref | None = None  # bus_checks(spec, bus_name) -> list of doctor checks
     device_tables: Mapping[str, Ref] = field(default_factory=dict)  # "dbc" -> tables(spec, bus) writer
     status_panel: Ref | None = None  # panel(view) -> rich renderable for `spinal status`
-    report_panel: Ref | None = None  # lines(rig summary) for `spinal run`
     cli: Ref | None = None  # add_parsers(subparsers): the rig's own verbs
-    gym_envs: Mapping[str, Ref] = field(default_factory=dict)  # gymnasium ids -> entry points
 
     @property
     def names(self) -> tuple[str, ...]:

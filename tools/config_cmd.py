@@ -64,8 +64,12 @@ def reference_markdown() -> str:
     ]
     for section in GENERIC_SECTIONS:
         lines += _section(section, "###")
+    from spinal.firmware_host.rigs import plugin
+
     for kind, sections in rig_kind_sections():
-        lines += [f'## Rig kind `"{kind}"`', ""]
+        p = plugin(kind)
+        aliases = f" (alias {', '.join(f'`{a}`' for a in p.aliases)})" if p.aliases else ""
+        lines += [f'## Rig kind `"{kind}"`', "", f"{p.summary[0].upper()}{p.summary[1:]}{aliases}.", ""]
         for section in sections:
             lines += _section(section, "###")
     return "\n".join(lines).rstrip() + "\n"
