@@ -6,6 +6,7 @@ The encoder's zero is the hanging pose; one turn of the axis is one turn of the 
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping
 from typing import Any
 
@@ -17,6 +18,7 @@ from spinal_pendulum.spec import PendulumSpec
 
 NEVER = -(1 << 62)  # the stamp of a signal never received: older than any age limit
 RAD_PER_TURN = 2.0 * math.pi
+TORQUE = struct.Struct("<f4x")  # Set_Input_Torque's payload (CANSimple: float32 Nm, 4 bytes padding)
 
 
 class JointState:
@@ -85,8 +87,8 @@ class AxisDriver:
         """CAN feedback is routed to the handlers above by the daemon's receive phase."""
 
     def write(self, command: np.ndarray, supervised: np.ndarray, now_ns: int) -> None:
-        """One Set_Input_Torque (Nm) per rig tick."""
-        self._send(cs.SetInputTorque(float(command[0])))
+        """One Set_Input_Torque (Nm) per rig tick, packed straight (the limiter left it finite, capped)."""
+        self._port.send(self._torque_id, TORQUE.pack(command[0]))
 
     def arm_step(self, step: int, now_ns: int) -> None:
         """Clear errors → torque mode → zero torque and closed loop, one step per rig tick."""
