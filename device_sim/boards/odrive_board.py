@@ -18,7 +18,7 @@ import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from spinal.device_sim.faults import BoardFaults
+from spinal.device_sim.boards.odrive_faults import BoardFaults
 from spinal.firmware_host.protocols import cansimple as cs
 
 Send = Callable[[int, bytes], None]

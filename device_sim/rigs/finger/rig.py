@@ -23,7 +23,8 @@ from spinal.device_sim.boards.odrive_board import (
     take_encoders,
     tick_due,
 )
-from spinal.device_sim.faults import BoardFaults, FaultError, apply_fault
+from spinal.device_sim.boards.odrive_faults import BoardFaults, apply_fault
+from spinal.device_sim.faults import FaultError
 from spinal.device_sim.rigs.finger.hand_plant import HandPlant
 from spinal.device_sim.rigs.finger.plant import TENDONS, FingerPlant, FingerPlantConfig
 from spinal.firmware_host.protocols import cansimple as cs

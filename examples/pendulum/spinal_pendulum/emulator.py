@@ -18,7 +18,8 @@ import mujoco
 import numpy as np
 
 from spinal.device_sim.boards.odrive_board import BoardConfig, EmulatedODrive, measure_all, tick_due
-from spinal.device_sim.faults import FaultError, apply_fault
+from spinal.device_sim.boards.odrive_faults import apply_fault
+from spinal.device_sim.faults import FaultError
 from spinal.firmware_host.protocols import cansimple as cs
 from spinal.firmware_host.transports.frames import EXTENDED, REMOTE, Batch, from_message
 from spinal_pendulum.spec import PendulumSpec
