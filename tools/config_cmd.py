@@ -12,15 +12,12 @@ from spinal.firmware_host.config_schema import Key, Section
 
 
 def rig_kind_sections() -> Iterator[tuple[str, tuple[Section, ...]]]:
-    """Every installed rig kind that documents its sections, with them."""
-    import importlib
-
+    """Every rig kind spinal itself brings, with its sections (an installed rig documents its own)."""
     from spinal.firmware_host import rigs
 
-    for kind in rigs.known_kinds():
-        sections = getattr(importlib.import_module(f"{rigs.__name__}.{kind}"), "SECTIONS", None)
-        if sections:  # a kind whose config is not installed yet has none to document
-            yield kind, tuple(sections)
+    for p in rigs.plugins():
+        if rigs.distribution(p.kind) == "spinal" and p.sections:
+            yield p.kind, tuple(p.sections)
 
 
 def _cell(text: str) -> str:
@@ -67,8 +64,12 @@ def reference_markdown() -> str:
     ]
     for section in GENERIC_SECTIONS:
         lines += _section(section, "###")
+    from spinal.firmware_host.rigs import plugin
+
     for kind, sections in rig_kind_sections():
-        lines += [f'## Rig kind `"{kind}"`', ""]
+        p = plugin(kind)
+        aliases = f" (alias {', '.join(f'`{a}`' for a in p.aliases)})" if p.aliases else ""
+        lines += [f'## Rig kind `"{kind}"`', "", f"{p.summary[0].upper()}{p.summary[1:]}{aliases}.", ""]
         for section in sections:
             lines += _section(section, "###")
     return "\n".join(lines).rstrip() + "\n"
