@@ -158,28 +158,49 @@ def test_the_index_is_the_fingers_and_the_start_is_at_rest_off_the_knob(hand: Ha
     assert hand.contacts() == (False, False)
 
 
-def _hold(plant: HandPlant, currents_ma: dict[str, float], seconds: float) -> list[float]:
+def _hold(plant: HandPlant, *phases: tuple[dict[str, float], float]) -> list[float]:
+    """Knob angles while the given currents (mA, by tendon) are held, phase after phase (s)."""
     plant.reset()
-    tension = np.full(14, TENSION_FLOOR_N)
-    for name, ma in currents_ma.items():
-        tension[TENDONS.index(name)] = ma * TENSION_PER_MA_N
     angles = []
-    for _ in range(round(seconds * 200)):
-        plant.set_tensions(tension)
-        plant.step(STEPS_PER_TICK)
-        angles.append(plant.knob_angle())
+    for currents_ma, seconds in phases:
+        tension = np.full(14, TENSION_FLOOR_N)
+        for name, ma in currents_ma.items():
+            tension[TENDONS.index(name)] = ma * TENSION_PER_MA_N
+        for _ in range(round(seconds * 200)):
+            plant.set_tensions(tension)
+            plant.step(STEPS_PER_TICK)
+            angles.append(plant.knob_angle())
     return angles
 
 
 def test_the_index_pad_pressed_and_dragged_turns_the_knob_clockwise(hand: HandPlant) -> None:
-    angles = _hold(hand, {"FDP": 600.0, "FDS": 600.0}, 0.4)
-    assert np.degrees(max(angles)) > 0.5
+    # Pressed onto the face with every tendon loaded, then dragged back by the flexors and the lumbrical.
+    press = {"FDP": 1077.0, "FDS": 533.0, "EI": 1452.0, "RI": 876.0, "PI": 1221.0, "LUM": 1245.0}
+    drag = {"FDP": 1595.0, "FDS": 1686.0, "EI": 1083.0, "RI": 569.0, "PI": 1064.0, "LUM": 1799.0}
+    angles = _hold(hand, (press, 0.3), (drag, 0.5))
+    assert np.degrees(max(angles)) > 5.0
     assert min(angles) >= -1e-6  # never anticlockwise past home (its end stop)
+    weak = _hold(hand, ({"FDP": 600.0, "FDS": 600.0}, 0.4))  # a light pull slips across the face
+    assert np.degrees(max(weak)) < 0.01
 
 
 def test_the_thumbs_flexors_turn_the_knob_the_same_way(hand: HandPlant) -> None:
-    angles = _hold(hand, {"FPL": 700.0, "FPB": 700.0}, 0.5)
-    assert np.degrees(max(angles)) > 1.0
+    angles = _hold(hand, ({"FPL": 1400.0, "FPB": 1400.0}, 0.5))
+    assert np.degrees(max(angles)) > 5.0
+
+
+@pytest.mark.parametrize(("torque_mnm", "turns"), [(8.0, False), (15.0, True)])
+def test_the_knobs_friction_is_a_dimmers(hand: HandPlant, torque_mnm: float, turns: bool) -> None:
+    # 10 mN·m of friction (a rotary dimmer's 10–30), held without creep: 8 mN·m on the shaft for 0.2 s
+    # leaves it where it was, 15 mN·m turns it.
+    hand.reset()
+    dof = hand.model.jnt_dofadr[hand.model.joint("knob").id]
+    for _ in range(40):
+        hand.data.qfrc_applied[dof] = torque_mnm * 1e-3
+        hand.step(STEPS_PER_TICK)
+    hand.data.qfrc_applied[dof] = 0.0
+    assert bool(np.degrees(hand.knob_angle()) > 5.0) == turns
+    assert np.degrees(hand.knob_angle()) < 0.5 or turns
 
 
 def test_the_knobs_friction_holds_it_where_it_was_left(hand: HandPlant) -> None:
@@ -204,9 +225,12 @@ def test_the_knob_demonstration_moves_the_thumb_only_in_task_four() -> None:
     assert np.abs(both.excursions_m[:, thumb]).max() > 3e-3
     np.testing.assert_allclose(both.excursions_m[:, :6], index_only.excursions_m[:, :6], atol=1e-7)
     flexors = [TENDONS.index(t) for t in ("FDP", "FDS")]
-    assert (index_only.excursions_m[-1, flexors] < -3e-3).all()  # pulled in to drag the pad back
+    assert (index_only.excursions_m[-1, flexors] < -1.5e-3).all()  # pulled in to drag the pad back
     np.testing.assert_allclose(index_only.excursions_m[0], 0.0, atol=1e-9)
-    assert 30.0 < np.degrees(index_only.knob_rad[-1]) < 120.0  # the no-slip turn a person gives it
+    # The no-slip turn a person gives it is the order of seed 001's ≈ 35° learned maximum, for the index
+    # (tasks 2–3) and with the thumb (task 4).
+    assert 25.0 < np.degrees(index_only.knob_rad[-1]) < 50.0
+    assert 25.0 < np.degrees(both.knob_rad[-1]) < 50.0
 
 
 # --- Through the daemon ------------------------------------------------------------------------------
@@ -217,8 +241,11 @@ def test_the_daemon_reads_the_knob_off_the_task_board_through_the_whole_stack() 
     episode = run_episode(cfg, 2.5, seed=3)  # the config's policy: the knob demonstration played back
     metrics = episode.metrics()
     assert metrics["knob_readings"] > 400 and metrics["knob_decode"]["decoded"] == metrics["knob_readings"]
-    assert 0.5 < metrics["knob_rotation_deg"] < 15.0  # the playback barely turns it (seed 001: ~1-5°)
+    # The playback presses too lightly to turn a dimmer's 10 mN·m (seed 001's turned it ~1-5°): what it
+    # reads is the pot's noise (1 mrad).
+    assert metrics["knob_rotation_deg"] < 0.5
     knob = episode.signal("knob_rad")
-    assert np.isfinite(knob[-100:]).all() and knob[-1] > knob[100]
+    assert np.isfinite(knob[-100:]).all() and np.abs(knob[-100:]).max() < 0.005
+    assert 0.5e-3 < np.std(knob[-100:]) < 2e-3  # live readings of a knob at rest: the pot's 1 mrad noise
     assert episode.rig_summary()["final_state"] == "IDLE"
     assert [t["to"] for t in episode.rig_summary()["safety_transitions"]] == ["ARMING", "RUNNING", "IDLE"]

@@ -2,10 +2,12 @@
 
 The unloaded digits are moved along a pad path and the 14 tendon lengths recorded, as the encoders
 would during a hand-held demonstration: the index pad comes down onto the knob's top face (pressed in
-1.5 mm, as a person presses), then is dragged back across it to just short of its back edge; in task 4
-the thumb's pad also presses onto the knob's rim and curls around it. The joint angles follow the pad
-path by damped least squares on the pads' Jacobians. The knob is not simulated: its demonstrated angle
-is the rotation the pads' tangential motion would give it without slipping.
+1.5 mm, as a person presses), then is dragged back across it; in task 4 the thumb's pad also presses
+onto the knob's rim and curls around it. Each digit's stroke turns the knob `DEMO_TURN_DEG` without
+slipping, the order of seed 001's learned maximum (≈ 35°), which the paper puts down to the kinematics
+of the pose. The joint angles follow the pad path by damped least squares on the pads' Jacobians. The
+knob is not simulated: its demonstrated angle is the rotation the pads' tangential motion would give it
+without slipping.
 """
 
 from __future__ import annotations
@@ -22,8 +24,9 @@ from spinal.device_sim.rigs.finger.hand_plant import JOINTS, TENDONS, HandPlant
 RATE_HZ = 200.0
 REST_S, PRESS_S, SWEEP_S, DURATION_S = 0.3, 0.3, 1.0, 2.0
 PRESS_M = 0.0015  # how far the person presses a pad into the knob
-INDEX_BACK_X_M = 0.0600  # where the index drag stops: 3 mm before the pad's contact leaves the face
-THUMB_SWEEP_RAD = 0.9  # how far round the knob's rim the thumb's pad curls
+# The no-slip turn of each digit's stroke: it sets where the index drag stops (about 2 mm behind the
+# shaft) and how far round the rim the thumb's pad curls.
+DEMO_TURN_DEG = 35.0
 _IK_ITERS, _IK_DAMPING = 30, 1e-4
 
 
@@ -54,13 +57,18 @@ def _pad_targets(plant: HandPlant, t_s: np.ndarray, thumb: bool) -> tuple[np.nda
     sweep = min_jerk((t_s - REST_S - PRESS_S) / SWEEP_S)[:, None]
     index = np.repeat(index0[None], len(t_s), axis=0)
     index[:, 2] += (press[:, 0] * (top + r_index - PRESS_M - index0[2]))
-    index[:, 0] += sweep[:, 0] * (INDEX_BACK_X_M - index0[0])
+    # The index pad runs back along x at a fixed offset from the shaft: it stops where its bearing from
+    # the shaft has turned DEMO_TURN_DEG.
+    offset = index0[:2] - knob[:2]
+    end_bearing = float(np.arctan2(offset[1], offset[0])) + np.radians(DEMO_TURN_DEG)
+    index_end_x = knob[0] + offset[1] / np.tan(end_bearing)
+    index[:, 0] += sweep[:, 0] * (index_end_x - index0[0])
     rest = thumb0.copy()
     if thumb:
         rel = thumb0[:2] - knob[:2]
         a0 = float(np.arctan2(rel[1], rel[0]))
         ring = radius + r_thumb - PRESS_M
-        angle = a0 + sweep[:, 0] * THUMB_SWEEP_RAD
+        angle = a0 + sweep[:, 0] * np.radians(DEMO_TURN_DEG)
         on_rim = knob[:2] + ring * np.stack([np.cos(angle), np.sin(angle)], axis=1)
         xy = rest[:2] + press * (on_rim - rest[:2])  # onto the rim, then round it
         thumb_path = np.column_stack([xy, np.full(len(t_s), rest[2])])

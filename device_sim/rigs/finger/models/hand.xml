@@ -10,12 +10,15 @@
   between sheath sites like the finger's, so their moment arms change with posture; the passive springs
   are preloaded so that the start pose is the equilibrium at the 1.38 N floor tension in every tendon.
 
-  The knob is a 36 mm rubber-gripped cylinder whose top face sits 1 mm under the index pad, its shaft
-  10 mm to the ulnar (-y) side of the pad. Flexing drags the pad back (-x) across the top face, so the
+  The knob is a 44 mm rubber-gripped cylinder whose top face sits 1 mm under the index pad, its shaft
+  14 mm to the ulnar (-y) side of the pad. Flexing drags the pad back (-x) across the top face, so the
   friction of a pad pressed down turns the knob (positive angle about +z, clockwise as the finger sees
   it) until the pad leaves the face at its back edge; the thumb's pad, 6 mm off the knob's +y rim at
   rest, curls it the same way. Only the two pads touch the knob (contact pairs). The knob's pot wiper
-  and its detent-free friction are the joint's range (0-270 deg) and frictionloss.
+  and its detent-free friction are the joint's range (0-270 deg) and frictionloss: 10 mN m, the low
+  end of a rotary dimmer's 10-30 mN m, held stiffly (no creep below it). At the 14 mm from the shaft
+  where the index pad works that takes 0.7 N of drag, so the pad must press with at least 0.8 N
+  (friction 0.9): several times what the demonstration played back presses with.
 -->
 <mujoco model="act_hand_knob">
   <compiler angle="radian" autolimits="true"/>
@@ -160,12 +163,13 @@
     <!-- The rotary dimmer: a knob on a vertical shaft out of a panel under the fingertip. Its angle (the
          pot's wiper) turns positive about +z: the index pad on its top face drags it back (-x) on the +y
          side of the shaft, the thumb's pad on its +y rim curls it the same way. -->
-    <frame name="dimmer_panel" pos="0.072 -0.01 0.1165">
+    <frame name="dimmer_panel" pos="0.072 -0.014 0.1165">
       <geom name="dimmer_panel" type="box" pos="0 0 -0.0145" size="0.035 0.035 0.002" rgba="0.9 0.9 0.9 1"/>
       <body name="knob">
-        <joint name="knob" type="hinge" axis="0 0 1" range="0 4.712" frictionloss="0.0012"
+        <joint name="knob" type="hinge" axis="0 0 1" range="0 4.712" frictionloss="0.010"
+               solreffriction="0.002 1" solimpfriction="0.9999 0.9999 0.001"
                damping="0.002" armature="2e-5"/>
-        <geom name="knob" type="cylinder" fromto="0 0 -0.0125 0 0 0" size="0.018" mass="0.02"
+        <geom name="knob" type="cylinder" fromto="0 0 -0.0125 0 0 0" size="0.022" mass="0.02"
               rgba="0.3 0.3 0.3 1"/>
         <geom name="knob_mark" type="box" pos="0.013 0 0.0002" size="0.004 0.001 0.0002" rgba="1 1 1 1"/>
       </body>
