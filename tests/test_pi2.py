@@ -11,7 +11,14 @@ import pytest
 from spinal.policies import dmp, schedule, synergy
 from spinal.tools.train import pi2, pi2_dmp, toy
 from spinal.tools.train.backends import make_backend
-from spinal.tools.train.pi2 import cost_to_go, exp_weights, project_noise, time_average, weighted_noise
+from spinal.tools.train.pi2 import (
+    cost_to_go,
+    exp_weights,
+    project_noise,
+    rank_trips,
+    time_average,
+    weighted_noise,
+)
 from spinal.tools.train.rollout import Rollout
 
 
@@ -74,6 +81,24 @@ def test_table_by_hand_two_rollouts_three_ticks_two_basis_functions() -> None:
     np.testing.assert_allclose(remaining[0], [(10 * p + 2 * r) / 5, (4 * p + 2 * r + 2) / 3], rtol=1e-12)
 
 
+def test_a_tripped_rollout_ranks_below_every_clean_one_at_every_tick() -> None:
+    # Two agents, three rollouts, two ticks; rollout 1 tripped but is the cheapest of all.
+    s = np.array([[[5.0, 2.0], [1.0, 0.5], [9.0, 3.0]], [[4.0, 4.0], [2.0, 1.0], [3.0, 8.0]]])
+    lifted = rank_trips(s, np.array([False, True, False]))
+    # Per agent and tick: lifted by max(clean max − tripped min, 0) + 1.
+    np.testing.assert_array_equal(lifted[:, [0, 2]], s[:, [0, 2]])
+    np.testing.assert_array_equal(lifted[0, 1], [1.0 + 8.0 + 1.0, 0.5 + 2.5 + 1.0])
+    np.testing.assert_array_equal(lifted[1, 1], [2.0 + 2.0 + 1.0, 1.0 + 7.0 + 1.0])
+    assert (lifted[:, 1] > lifted[:, [0, 2]].max(axis=1)).all()
+    w = exp_weights(lifted)
+    assert (w[:, 1] < w[:, [0, 2]].min(axis=1)).all()
+    # Nothing to rank when none or every rollout tripped; an already dearer trip is left as it is.
+    np.testing.assert_array_equal(rank_trips(s, np.zeros(3, bool)), s)
+    np.testing.assert_array_equal(rank_trips(s, np.ones(3, bool)), s)
+    dear = np.array([[[1.0], [50.0]]])
+    np.testing.assert_array_equal(rank_trips(dear, np.array([False, True])), [[[1.0], [51.0]]])
+
+
 def test_projection_follows_r_inverse() -> None:
     # M = R⁻¹ g gᵀ/(gᵀ R⁻¹ g) with g = [1, 1], R⁻¹ = diag(1, 3): gᵀR⁻¹g = 4, R⁻¹g = [1, 3],
     # so M ε for ε = [1, 0] is [1, 3]·(g·ε)/4 = [0.25, 0.75].
@@ -107,6 +132,45 @@ def _learner(**changes: object) -> pi2.VariableImpedancePI2:
     return pi2.VariableImpedancePI2(cfg, np.full((4, 1), 180.0), np.zeros((4, 1)))
 
 
+def test_gains_explore_both_ways_in_log_space_and_stay_positive() -> None:
+    # A tendon at 2 mA/mm (one σ of a linear draw is 56 mA/mm: clipped at zero, half the draws did
+    # nothing) and one at the 180 mA/mm playback: every draw scales the gain, up or down, by e^(σ·ε/0.9).
+    gains = np.tile([2.0, 180.0], (100, 1))
+    learner = pi2.VariableImpedancePI2(pi2.VariableImpedanceConfig(rollouts=400), gains, np.zeros((100, 2)))
+    np.testing.assert_allclose(learner.payload().gain_ma_per_mm, gains)
+    learner.explore(0)
+    explored = np.array([learner.payload(learner._noise[k]).gain_ma_per_mm[-1] for k in range(400)])
+    assert (explored > 0).all()
+    ratio = np.log(explored / gains[-1])  # (K, 2): the draws' effect on ln k, both tendons alike
+    assert (ratio < 0).mean(axis=0) == pytest.approx([0.5, 0.5], abs=0.08)
+    np.testing.assert_allclose(ratio.std(axis=0), 50.0 / 180.0 / 0.9, rtol=0.1)
+    assert learner.at_bound_share() == 0.0
+    low = pi2.VariableImpedancePI2(pi2.VariableImpedanceConfig(), np.full((10, 1), 1.2), np.zeros((10, 1)))
+    assert low.at_bound_share() == 1.0  # 1.2 mA/mm is within one σ of the 1 mA/mm floor of ln k
+    with pytest.raises(ValueError, match="positive"):
+        pi2.VariableImpedancePI2(pi2.VariableImpedanceConfig(), np.zeros((10, 1)), np.zeros((10, 1)))
+
+
+def test_the_best_clean_evaluation_is_the_policy_kept() -> None:
+    def record(trial: int, costs: list[float], tripped: list[bool]) -> pi2.TrialRecord:
+        return pi2.TrialRecord(trial, costs, [], tripped, payload=trial)
+
+    trials = pi2.Trials(
+        [
+            record(0, [10, 10], [False, False]),
+            record(3, [2, 2], [False, True]),
+            record(6, [5, 7], [False] * 2),
+            record(9, [6, 6], [False, False]),
+        ],
+        0,
+        0,
+        0,
+    )
+    assert trials.best().trial == 6  # trial 3 is cheaper but one of its rollouts tripped
+    every = pi2.Trials([record(0, [1], [True]), record(3, [2], [True])], 0, 0, 0)
+    assert every.best().trial == 3  # nothing clean: the last
+
+
 def test_update_per_tick_moves_towards_the_cheaper_rollout() -> None:
     learner = _learner(r_gain=0.0)
     u0 = learner.u.copy()
@@ -125,7 +189,7 @@ def test_experiment_one_learns_gains_only() -> None:
     learner.explore(0)
     learner.update([Rollout(np.full(4, 10.0), 5.0), Rollout(np.full(4, 1.0), 5.0)])
     np.testing.assert_array_equal(learner.u[..., pi2.REFERENCE], 0.0)
-    assert np.any(learner.u[..., pi2.GAIN] != 180.0 * 180.0)
+    assert np.any(learner.u[..., pi2.GAIN] != 180.0 * np.log(180.0))
 
 
 def test_update_rejects_rollouts_of_the_wrong_length() -> None:
@@ -147,7 +211,11 @@ def test_variable_impedance_pi2_lowers_the_toy_cost(seed: int) -> None:
     assert [p.trial for p in progress] == list(range(9))
     assert all(len(p.rollout_costs) == 10 for p in progress)
     assert [p.evaluation for p in progress if p.evaluation] == result.curve[:3]
-    assert result.curve[-1].mean < 0.75 * result.curve[0].mean
+    best = next(r for r in result.curve if r.trial == result.best_trial)
+    assert best.mean == min(r.mean for r in result.curve) < 0.75 * result.curve[0].mean
+    assert result.payload is best.payload and result.provenance["policy"].endswith(f"trial {best.trial}")
+    final = result.final_payload.gain_ma_per_mm
+    np.testing.assert_array_equal(result.curve[-1].payload.gain_ma_per_mm, final)
     assert result.rollouts == 9 * 10 + 4 * 3
     assert result.provenance["hyperparameters"] == asdict(cfg)
     assert result.provenance["algorithm"] == pi2.ALGORITHM

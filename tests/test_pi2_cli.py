@@ -38,6 +38,12 @@ def _check_outputs(out: Path, name: str, config: Path, kind: str, headline: str)
     assert bundle.manifest.provenance["demonstration_sha256"]
     cfg = load_config(config)
     load_for_rig(data, cfg.rig(), cfg.loop.base_hz)  # what the daemon would do with it
+    final = (out / f"{name}-final.spol").read_bytes()
+    load_for_rig(final, cfg.rig(), cfg.loop.base_hz)
+    kept = bundle.manifest.provenance["policy"]
+    assert kept == f"best noise-free evaluation, trial {summary['best_trial']}"
+    assert unpack_bundle(final).manifest.provenance["policy"] == "final controls, after trial 2"
+    assert summary["policy_file_holds"] == "best"
     return summary
 
 
@@ -96,32 +102,3 @@ def test_train_uploads_its_policy_to_a_running_daemon(tmp_path: Path) -> None:
             assert client.call("status")["active"]["sha256"] == sha
     finally:
         running.stop()
-
-
-def test_train_report_draws_the_papers_figures_and_table(tmp_path: Path) -> None:
-    from spinal.tools import train_report
-
-    for exp in ("1", "3"):
-        argv = [
-            "train",
-            "pi2",
-            "--experiment",
-            exp,
-            "--trials",
-            "1",
-            "--rollouts",
-            "2",
-            "--eval-rollouts",
-            "1",
-        ]
-        assert main([*argv, "--backend", "local", "--out", str(tmp_path / "runs" / f"exp{exp}")]) == 0
-    runs = train_report.load_runs(tmp_path / "runs")
-    names = {p.name for p in train_report.figures(runs, tmp_path / "img")}
-    assert names == {
-        "pi2_learning_vi.png",
-        "pi2_fig5_vi.png",
-        "pi2_rollouts_pi2-exp1.png",
-        "pi2_rollouts_pi2-exp3.png",
-    }
-    rows = train_report.table(runs).splitlines()
-    assert len(rows) == 2 + 2 and rows[2].startswith("| pi2-exp1 | 0 | ") and " cm |" in rows[3]

@@ -109,9 +109,33 @@ def test_the_switch_jacobian_identified_on_the_emulator_spans_both_directions() 
     notes = setup.notes
     assert (notes["s"], notes["w"]) == (1, 2)
     assert notes["positively_spans"] and notes["jacobian_fit_r2"] > 0.2
+    # Fitted where the controller uses it: its lookahead ahead, up to the cap, in contact.
+    assert notes["jacobian_fit_horizon_ticks"] == setup.initial.lookahead == experiments.SYNERGY_LOOKAHEAD
+    assert notes["jacobian_fit_peak_command_ma"] > 1500.0
+    assert notes["jacobian_fit_samples"] > 600
     jac = setup.initial.jacobian
     flexor = int(np.argmax(setup.initial.act_synergies[0]))  # the synergy that pulls FDP
     assert np.sign(jac[flexor, 0]) != np.sign(jac[1 - flexor, 0])  # one flexes, the other extends
+
+
+def test_the_identification_player_drops_its_activations_outside_its_window() -> None:
+    from spinal.tools.train.identify import ActivationPlayer
+
+    contract = Contract("t", 200.0, (Signal("A.length_m", "m"),), (Signal("A.current_mA", "mA"),))
+    u = np.full((40, 1), 100.0)
+    player = ActivationPlayer(contract, np.array([[2.0]]), np.array([250.0]), u, [0], (-0.02, 0.02), hold=10)
+    out = np.zeros(1)
+    lengths = [0.0] * 12 + [-0.021] + [-0.01] * 27  # outside at tick 12: dropped to the end of the next hold
+    for tick, length in enumerate(lengths):
+        player.step(np.array([length]), tick, out)
+        assert out[0] == (450.0 if player.played[tick] else 250.0)
+    assert list(np.flatnonzero(~player.played)) == list(range(12, 30))
+    np.testing.assert_array_equal(player.applied[:, 0], np.where(player.played, 100.0, 0.0))
+    # Headed out: 5 ticks on at 3 mm a tick it would be 15 mm further, past the window.
+    player.reset()
+    for tick, length in enumerate([0.0, 0.003, 0.006]):
+        player.step(np.array([length]), tick, out)
+    assert list(player.played[:3]) == [True, True, False]
 
 
 def test_knob_cost_falls_with_rotation_and_task_three_keeps_only_the_terminal() -> None:

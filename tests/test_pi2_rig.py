@@ -14,6 +14,7 @@ from spinal.firmware_host.transports.can_transport import open_bus
 from spinal.policies import schedule
 from spinal.policies.bundle import unpack_bundle
 from spinal.tools.train import experiments, finger_rollout, pi2, run
+from spinal.tools.train import rollout as rollout_mod
 from spinal.tools.train.backends import make_backend
 from spinal.tools.train.rollout import RolloutTask
 
@@ -97,7 +98,13 @@ def test_a_rollout_is_the_policy_file_the_daemon_loads_and_its_costs_come_off_th
     assert not np.array_equal(c.state_cost, a.state_cost)  # another seed, other encoder noise
 
 
-def test_a_faulted_rollout_scores_the_rest_of_its_ticks_at_home() -> None:
+def _clean_ceiling(task: finger_rollout.RigTask) -> float:
+    """The most a rollout that never trips can cost: every tick and the terminal at the switch's ceiling."""
+    top = rollout_mod.switch_costs(np.full(task.ticks, finger_rollout.SWITCH_CEILING_M))
+    return float(np.sum(top.state_cost)) + top.terminal_cost
+
+
+def test_a_rollout_the_supervisor_stopped_costs_more_than_any_clean_one() -> None:
     setup = _short(2, trials=1)
     worker = finger_rollout.EpisodeRollout(setup.rig_task)
     # References 40 mm short on both flexors drive them past the −30 mm excursion window: SAFE.
@@ -107,10 +114,31 @@ def test_a_faulted_rollout_scores_the_rest_of_its_ticks_at_home() -> None:
     gains[30:, :2] = 1800.0
     body = schedule.encode_payload(schedule.SchedulePayload(gains, reference))
     r = worker(RolloutTask(schedule.KIND, body, 1, 0, 0, False))
-    faulted = r.trace["faulted"]
-    assert faulted.any() and not faulted[:30].any()
+    faulted, tripped = r.trace["faulted"], r.trace["tripped"]
+    assert faulted.any() and not faulted[:30].any() and r.tripped
+    # It tripped at the training window (27 mm) before the supervisor's (30 mm) stopped it.
+    first_trip, first_fault = np.flatnonzero(tripped)[0], np.flatnonzero(faulted)[0]
+    assert first_trip < first_fault and np.abs(r.trace["length_m"][first_trip]).max() > 0.027
     x = r.trace["switch_m"]
-    np.testing.assert_array_equal(x[faulted], x[0])
+    np.testing.assert_array_equal(x[tripped], x[0])  # the rest of the ticks scored at home
+    assert r.terminal_cost + np.sum(r.state_cost) > _clean_ceiling(setup.rig_task)
+
+
+def test_a_rollout_outside_the_training_window_trips_without_the_supervisor() -> None:
+    setup = _short(1, trials=1)
+    body = schedule.encode_payload(setup.initial)
+    task = RolloutTask(schedule.KIND, body, 2, 0, 0, False)
+    clean = finger_rollout.EpisodeRollout(setup.rig_task)(task)
+    assert not clean.tripped and not clean.trace["tripped"].any()
+    reach = np.abs(clean.trace["length_m"]).max()  # the playback's largest excursion (a few mm)
+    # A window whose margin leaves less than the playback reaches: the same episode trips, SAFE never does.
+    narrow = replace(setup.rig_task, excursion_margin_m=0.030 - 0.5 * reach)
+    r = finger_rollout.EpisodeRollout(narrow)(task)
+    assert r.tripped and not r.trace["faulted"].any()
+    np.testing.assert_array_equal(r.trace["length_m"], clean.trace["length_m"])  # the same episode
+    assert r.terminal_cost + np.sum(r.state_cost) > _clean_ceiling(narrow)
+    with pytest.raises(ValueError, match="no window"):
+        finger_rollout.EpisodeRollout(replace(setup.rig_task, excursion_margin_m=0.031))
 
 
 @pytest.fixture(scope="module")

@@ -178,9 +178,10 @@ def add_train_parser(sub: Any) -> None:
     d.add_argument("--space", choices=("tendon", "synergy"), default="tendon", help="default tendon")
     d.add_argument(
         "--time-weighting",
-        choices=("remaining", "uniform"),
-        default="remaining",
-        help="PI²'s time average: by remaining horizon and kernel activation, or seed 001's plain mean",
+        choices=("uniform", "remaining"),
+        default="uniform",
+        help="PI²'s time average: seed 001 Table 1's plain mean (default), or by remaining horizon and "
+        "kernel activation (the PI² JMLR paper)",
     )
     d.add_argument(
         "--rls-damping",

@@ -122,11 +122,16 @@ def tendon_template(demo: np.ndarray, dt: float) -> dmp.DmpPayload:
 
 @dataclass(frozen=True)
 class Identification:
-    """How the synergy Jacobian's data are taken (Eq. 13): random activations held for `hold` ticks."""
+    """How the synergy Jacobian's data are taken (Eq. 13): random activations held for `hold` ticks,
+    uniform up to `max_activation` (the 1800 mA cap over the 250 mA bias at a synergy's peak tendon: the
+    range the learned policies command), over `episodes` episodes from the task's start, in contact;
+    activations drop while a tendon is `guard_margin_m` or less from the supervisor's window."""
 
     ticks: int = 600
+    episodes: int = 3
     hold: int = 10
-    max_activation: float = 300.0  # mA at the activation synergy's peak tendon: 600 flexes past the window
+    max_activation: float = 1550.0
+    guard_margin_m: float = 0.008
     seed: int = 0
 
 
@@ -141,14 +146,15 @@ def synergy_template(
     rls_dither: float = SYNERGY_RLS_DITHER_MA,
 ) -> tuple[synergy.SynergyPayload, dict[str, Any]]:
     """Observation synergies by PCA (≥ 99 %), activation synergies by NMF of the rectified rates, J by
-    regression on identification episodes through the daemon's stack (Eq. 13), and a DMP per synergy
-    fitted to the demonstration's synergy positions."""
+    regression on identification episodes through the daemon's stack (Eq. 13) over the controller's
+    lookahead, and a DMP per synergy fitted to the demonstration's synergy positions."""
     from spinal.tools.train.identify import identify_jacobian
 
     obs, mean, kept = synergy.observation_synergies(demo)
     act, kept_w = synergy.activation_synergies(demo, dt, obs.shape[0])
     bias = np.full(demo.shape[1], 250.0)
-    jac, fit = identify_jacobian(rig_task, obs, mean, act, bias, ident)
+    fit = identify_jacobian(rig_task, obs, mean, act, bias, ident, horizon=lookahead)
+    jac = fit.jacobian
     x_demo = synergy.synergy_positions(demo, obs, mean)
     payload = synergy.SynergyPayload(
         obs,
@@ -167,7 +173,12 @@ def synergy_template(
         "w": int(act.shape[1]),
         "pca_variance": round(kept, 5),
         "nmf_variance": round(kept_w, 5),
-        "jacobian_fit_r2": fit,
+        "jacobian_fit_r2": fit.r2,
+        "jacobian_fit_horizon_ticks": lookahead,
+        "jacobian_fit_samples": fit.samples,
+        "jacobian_fit_dropped_share": fit.dropped_share,
+        "jacobian_fit_peak_command_ma": round(fit.peak_command_ma, 1),
+        "jacobian": np.round(jac, 9).tolist(),
         "positively_spans": synergy.positively_spans(jac),
     }
     return payload, notes

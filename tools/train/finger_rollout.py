@@ -3,8 +3,10 @@
 A rollout packs the task's payload into a policy file exactly as the daemon would load it, runs one
 lockstep episode from the task's seed (policy → supervisor → CANSimple frames → emulated ODrives →
 MuJoCo) and scores the task board's readings from the telemetry rows: the switch by seed 000 Eq. 13,
-the knob by seed 001 Eq. 15. Each process builds its `EpisodeRollout` once (the backend's initializer)
-and runs as many episodes as it is handed.
+the knob by seed 001 Eq. 15. A rollout that trips (the supervisor left RUNNING, or a tendon left the
+training window, `EXCURSION_MARGIN_M` inside the supervisor's) costs more than any rollout that does
+not. Each process builds its `EpisodeRollout` once (the backend's initializer) and runs as many
+episodes as it is handed.
 """
 
 from __future__ import annotations
@@ -28,6 +30,15 @@ TASKS = (SWITCH, KNOB, KNOB_TERMINAL)
 # The rig's envelope for every rollout: the seeds' 250 mA floor and 1800 mA cap.
 ENVELOPE = {"floor_ma": 250.0, "cap_ma": 1800.0}
 _ARMING_SLACK_S = 0.06  # warm-up is the config's; arming takes 3 ticks plus a heartbeat (20 ms)
+# Training keeps every tendon this far inside the supervisor's excursion window (the window is the
+# config's and is never widened): a real-time run moves a tendon further than its lockstep episode
+# (the task 1 synergy policy learned at the window's edge reached −28.4 mm in lockstep and −30.03 mm,
+# SAFE, in real time). A rollout that crosses the narrower window is scored as one the supervisor stopped.
+EXCURSION_MARGIN_M = 0.003
+# The highest readings a rollout's task board can give (the switch's top stop, the knob's home) plus
+# a margin far beyond the readings' noise (20 µm, 1 mrad): what bounds the state cost of a rollout.
+SWITCH_CEILING_M = 0.0275 + 0.001
+KNOB_FLOOR_RAD = -math.radians(1.0)
 
 
 class RolloutError(RuntimeError):
@@ -69,12 +80,15 @@ class RigTask:
     ticks: int = 400
     emulator: tuple[tuple[str, Any], ...] = ()
     knob: KnobCost = KnobCost()
+    excursion_margin_m: float = EXCURSION_MARGIN_M
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
             raise ValueError(f"task {self.task!r}: use one of {TASKS}")
         if self.ticks < 1:
             raise ValueError(f"a rollout needs at least one tick, got {self.ticks}")
+        if self.excursion_margin_m < 0.0:
+            raise ValueError(f"the excursion margin narrows the window, got {self.excursion_margin_m}")
 
 
 def task_config(task: RigTask) -> DaemonConfig:
@@ -120,6 +134,7 @@ class EpisodeRollout:
         self.tendons: tuple[str, ...] = spec.names  # type: ignore[attr-defined]
         self.rate_hz = spec.rate_hz
         self._manifests: dict[str, Manifest] = {}
+        self.window_m = training_window(self.config, task.excursion_margin_m)
         self.duration_s = self.config.warmup_s + _ARMING_SLACK_S + task.ticks / self.rate_hz
 
     def bundle(self, kind: str, payload: bytes) -> bytes:
@@ -133,7 +148,19 @@ class EpisodeRollout:
         episode = run_episode(
             self.config, self.duration_s, seed=task.seed, policy=self.bundle(task.kind, task.payload)
         )
-        return score(self.task, episode.headers[self.rig], episode.rows[self.rig])
+        return score(self.task, episode.headers[self.rig], episode.rows[self.rig], self.window_m)
+
+
+def training_window(config: DaemonConfig, margin_m: float) -> tuple[float, float]:
+    """The excursion window training keeps to: the supervisor's, `margin_m` narrower at both ends."""
+    safety = config.rig().safety  # type: ignore[attr-defined]
+    lo, hi = float(safety["excursion_min_m"]) + margin_m, float(safety["excursion_max_m"]) - margin_m
+    if not lo < hi:
+        raise ValueError(
+            f"an excursion margin of {margin_m} m leaves no window inside [{lo - margin_m}, "
+            f"{hi + margin_m}] m"
+        )
+    return lo, hi
 
 
 def running_window(rows: np.ndarray, ticks: int) -> slice:
@@ -145,30 +172,46 @@ def running_window(rows: np.ndarray, ticks: int) -> slice:
     return slice(int(running[0]), int(running[0]) + ticks)
 
 
-def score(task: RigTask, header: dict[str, Any], rows: np.ndarray) -> Rollout:
-    """Costs and traces of one episode's rows. A tick the supervisor took out of RUNNING (a fault) is
-    scored as if the task were back at home: learning must not profit from a policy the daemon stopped."""
+def score(task: RigTask, header: dict[str, Any], rows: np.ndarray, window_m: tuple[float, float]) -> Rollout:
+    """Costs and traces of one episode's rows.
+
+    From the first tick the supervisor took out of RUNNING, or a tendon left `window_m`, the rollout
+    has tripped: its remaining ticks are scored as if the task were back at home, and its terminal cost
+    gains the most a rollout that never trips can cost (every tick and the terminal at the ceiling), so
+    a tripped rollout's state cost exceeds any clean one's.
+    """
     window = rows[running_window(rows, task.ticks)]
-    faulted = window["state"] != RUNNING
     names = [n for n, _ in header["meta"]["signals"]["observed"]]
     n = len([x for x in names if x.endswith(".length_m")])
+    lengths = window["observed"][:, :n]
+    faulted = window["state"] != RUNNING
+    outside = ((lengths < window_m[0]) | (lengths > window_m[1])).any(axis=1)
+    tripped = np.maximum.accumulate(faulted | outside)
     trace: dict[str, np.ndarray] = {
         "command_mA": window["command"].copy(),
-        "length_m": window["observed"][:, :n].copy(),
+        "length_m": lengths.copy(),
         "faulted": faulted,
+        "tripped": tripped,
     }
     if task.task == SWITCH:
         x = window["switch_m"].astype(np.float64)
-        x = np.where(faulted, x[0], x)
+        x = np.where(tripped, x[0], x)
         costs = switch_costs(x)
         trace["switch_m"] = x
-        return Rollout(costs.state_cost, costs.terminal_cost, trace)
-    angle = window["knob_rad"].astype(np.float64)
-    angle = np.where(faulted, float(angle[0]), angle)
-    knob = replace(task.knob, running=task.task == KNOB)
-    running, terminal = knob.costs(angle)
-    trace["knob_rad"] = angle
-    return Rollout(running, terminal, trace)
+        running, terminal = costs.state_cost, costs.terminal_cost
+        ceiling = switch_costs(np.full(task.ticks, SWITCH_CEILING_M))
+        most = float(np.sum(ceiling.state_cost)) + ceiling.terminal_cost
+    else:
+        angle = window["knob_rad"].astype(np.float64)
+        angle = np.where(tripped, float(angle[0]), angle)
+        knob = replace(task.knob, running=task.task == KNOB)
+        running, terminal = knob.costs(angle)
+        trace["knob_rad"] = angle
+        ceiling_run, ceiling_term = knob.costs(np.full(task.ticks, KNOB_FLOOR_RAD))
+        most = float(np.sum(ceiling_run)) + ceiling_term
+    if tripped[-1]:
+        terminal += most
+    return Rollout(running, terminal, trace, tripped=bool(tripped[-1]))
 
 
 def travel(task: RigTask, trace: dict[str, np.ndarray]) -> float:
@@ -178,6 +221,15 @@ def travel(task: RigTask, trace: dict[str, np.ndarray]) -> float:
         return 100.0 * float(x[0] - np.min(x))
     a = trace["knob_rad"]
     return math.degrees(float(np.max(a) - a[0]))
+
+
+def at_end(task: RigTask, trace: dict[str, np.ndarray]) -> float:
+    """The headline at the rollout's last tick: where the switch or knob was left."""
+    if task.task == SWITCH:
+        x = trace["switch_m"]
+        return 100.0 * float(x[0] - x[-1])
+    a = trace["knob_rad"]
+    return math.degrees(float(a[-1] - a[0]))
 
 
 _worker: EpisodeRollout | None = None

@@ -5,9 +5,11 @@ Table I): the impedance law I = k·(l − l̂) of Eq. 10, whose gains k(t) and r
 diffusion processes of Eq. 11–12 driven by per-tick controls u = (u_k, u_l̂) plus exploration held for
 50 ticks; each rollout is scored by the cost-to-go of Eq. 13 (state cost from the rollout, control
 cost uᵀRu added here); controls are updated per tick by probability-weighted noise, with no time
-averaging. The path-integral maths (cost-to-go, exponentiated weights, projected noise, update) is
-written once here and reused by the DMP variant in `pi2_dmp`. Everything is vectorised over agents A,
-rollouts K, ticks N and parameters P; noise is drawn here from the run seed, never in a worker.
+averaging. Eq. 11 runs on the logarithm of the gain (see `VariableImpedancePI2`). A rollout that
+tripped ranks below every clean one, and the policy kept is the best noise-free evaluation. The
+path-integral maths (cost-to-go, exponentiated weights, projected noise, update) is written once here
+and reused by the DMP variant in `pi2_dmp`. Everything is vectorised over agents A, rollouts K, ticks N
+and parameters P; noise is drawn here from the run seed, never in a worker.
 """
 
 from __future__ import annotations
@@ -49,17 +51,21 @@ class VariableImpedanceConfig:
     alpha: float = 180.0  # 0.9 / dt: Eq. 11–12's drift, a very slight smoothing
     hold_ticks: int = 50  # exploration noise is redrawn every 50 ticks
     h: float = 10.0  # exp(−h (S − min S)/(max S − min S))
-    # Eq. 11's σ_k = 50 in our gain unit (mA/mm): σ_k·ε enters k every tick, so a draw held for 50
-    # ticks moves the gain by σ_k/(α·dt) ≈ 56 mA/mm, against the 180 mA/mm demonstration playback.
+    # Eq. 11's σ_k = 50 in our gain unit (mA/mm), taken relative to the 180 mA/mm playback gain and
+    # applied to ln k: a draw held for 50 ticks scales the gain by e^(±σ/(α·dt)), ±31 % for one σ (the
+    # paper's ±56 mA/mm at the playback gain), and never takes it through zero.
     sigma_gain: float = 50.0
+    sigma_gain_scale_ma_per_mm: float = 180.0
     # Eq. 12's σ_l̂ = 0.05 has no unit in the paper; read as cm it moves the current about as much as
     # σ_k does at the demonstration's errors (in metres it would be ten times the whole excursion).
     sigma_reference_m: float = 0.05 * 0.01
     learn_references: bool = True  # experiment 1: False (σ_l̂ = 0)
-    # Eq. 13's R (no value in the paper), on u in the units of Eq. 11–12 (per second): at the
-    # 180 mA/mm playback gain a tendon's control cost is ~10 per tick against ~550 for the switch at home.
+    # Eq. 13's R (no value in the paper), on the gain control's target α·k (per second, as in the
+    # linear Eq. 11): at the 180 mA/mm playback gain a tendon's control cost is ~10 per tick against
+    # ~550 for the switch at home.
     r_gain: float = 1e-8
     r_reference: float = 0.0
+    gain_min_ma_per_mm: float = 1.0  # Table I's u_min on ln k: 1 mA/mm is ~10 mA at a 10 mm error
     gain_max_ma_per_mm: float = 2000.0
     reference_bound_m: float = 0.02
 
@@ -139,19 +145,35 @@ def integrate(u: np.ndarray, alpha: float, dt: float) -> np.ndarray:
 
 
 def schedule_from_states(x: np.ndarray, gain_max: float) -> schedule.SchedulePayload:
-    """A schedule payload from states (N, n, 2); gains clipped to ≥ 0 (a tendon cannot push)."""
+    """A schedule payload from states (N, n, 2): ln k and l̂; gains e^(ln k), at most `gain_max`."""
     return schedule.SchedulePayload(
-        np.clip(x[:, :, GAIN], 0.0, gain_max), np.ascontiguousarray(x[:, :, REFERENCE])
+        np.minimum(np.exp(x[:, :, GAIN]), gain_max), np.ascontiguousarray(x[:, :, REFERENCE])
     )
+
+
+def rank_trips(s: np.ndarray, tripped: np.ndarray) -> np.ndarray:
+    """Cost-to-go (..., K, N) with every tripped rollout (`tripped` (K,)) lifted above every clean one
+    at every tick, whatever the control costs: the path-integral weights never favour a rollout the
+    supervisor stopped (or that left the training window) over one that ran clean."""
+    if not tripped.any() or tripped.all():
+        return s
+    clean_max = s[..., ~tripped, :].max(axis=-2, keepdims=True)
+    tripped_min = s[..., tripped, :].min(axis=-2, keepdims=True)
+    lifted = s.copy()
+    lifted[..., tripped, :] += np.maximum(clean_max - tripped_min, 0.0) + 1.0
+    return lifted
 
 
 @dataclass
 class TrialRecord:
-    """A noise-free evaluation: total costs (state + terminal + control) of its rollouts."""
+    """A noise-free evaluation: total costs (state + terminal + control) of its rollouts, whether each
+    tripped, and the policy evaluated (its payload)."""
 
     trial: int
     costs: list[float]
     traces: list[dict[str, np.ndarray]] = field(default_factory=list)
+    tripped: list[bool] = field(default_factory=list)
+    payload: Any = None
 
     @property
     def mean(self) -> float:
@@ -164,17 +186,31 @@ class TrialRecord:
 
 @dataclass
 class TrainingResult:
-    """The learned policy payload, the learning curve and what goes into the policy file."""
+    """The learned policy (`payload`, what the policy file holds: the best noise-free evaluation that
+    did not trip, at `best_trial`), the final one, the learning curve and what goes into the file;
+    `tripped` counts the exploring rollouts that tripped, `faulted` those the supervisor stopped."""
 
     kind: str
     payload: Any
     curve: list[TrialRecord]
     provenance: dict[str, Any]
     rollouts: int
+    final_payload: Any = None
+    best_trial: int = 0
+    tripped: int = 0
+    faulted: int = 0
+    diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
 class VariableImpedancePI2:
-    """The learner's state: u (N, n, 2) per tick, tendon and channel; ask for tasks, tell costs."""
+    """The learner's state: u (N, n, 2) per tick, tendon and channel; ask for tasks, tell costs.
+
+    The gain channel is Eq. 11 on ln k (u_k = α·ln k at steady state): with k itself, a gain near zero
+    explores one way only (a draw below zero is clipped to zero, yet PI² credits it as if applied), so
+    the noise-free policy drifts from what the rollouts ran; on ln k every draw acts, both ways, and the
+    gain stays positive without clipping. The references stay linear (Eq. 12), as they have no bound
+    the exploration meets.
+    """
 
     def __init__(
         self, cfg: VariableImpedanceConfig, gain_ma_per_mm: np.ndarray, reference_m: np.ndarray
@@ -182,14 +218,19 @@ class VariableImpedancePI2:
         if gain_ma_per_mm.shape != reference_m.shape or gain_ma_per_mm.ndim != 2:
             raise ValueError("initial gains and references must both be (ticks, tendons)")
         self.cfg = cfg
+        if (gain_ma_per_mm <= 0.0).any():
+            raise ValueError("initial gains must be positive (the learner works on ln k)")
         self.dt = 1.0 / cfg.rate_hz
-        self.u = cfg.alpha * np.stack([gain_ma_per_mm, reference_m], axis=-1).astype(np.float64)
+        lo, hi = np.log(cfg.gain_min_ma_per_mm), np.log(cfg.gain_max_ma_per_mm)
+        log_gain = np.clip(np.log(gain_ma_per_mm), lo, hi)
+        self.u = cfg.alpha * np.stack([log_gain, reference_m], axis=-1).astype(np.float64)
         sig_ref = cfg.sigma_reference_m if cfg.learn_references else 0.0
         # The paper's noise term σ·δu enters x per tick; in units of u it is σ·δu/dt.
-        self.sigma_u = np.array([cfg.sigma_gain, sig_ref]) / self.dt
+        self.sigma_log_gain = cfg.sigma_gain / cfg.sigma_gain_scale_ma_per_mm
+        self.sigma_u = np.array([self.sigma_log_gain, sig_ref]) / self.dt
         self.r = np.array([cfg.r_gain, cfg.r_reference])
-        self.u_min = cfg.alpha * np.array([0.0, -cfg.reference_bound_m])
-        self.u_max = cfg.alpha * np.array([cfg.gain_max_ma_per_mm, cfg.reference_bound_m])
+        self.u_min = cfg.alpha * np.array([lo, -cfg.reference_bound_m])
+        self.u_max = cfg.alpha * np.array([hi, cfg.reference_bound_m])
         self._noise: np.ndarray | None = None
 
     @property
@@ -222,9 +263,20 @@ class VariableImpedancePI2:
         ]
 
     def control_cost(self, du: np.ndarray) -> np.ndarray:
-        """(u + δu)ᵀR(u + δu) per tendon, rollout and tick: (..., N, n, 2) -> (n, ..., N)."""
-        c = ((self.u + du) ** 2 * self.r).sum(axis=-1)
+        """uᵀRu per tendon, rollout and tick on the controls' targets in the units of Eq. 11–12 (α·k
+        for the gain, whose control is on ln k): (..., N, n, 2) -> (n, ..., N)."""
+        u = self.u + du
+        gain = self.cfg.alpha * np.exp(u[..., GAIN] / self.cfg.alpha)
+        c = self.r[GAIN] * gain**2 + self.r[REFERENCE] * u[..., REFERENCE] ** 2
         return np.moveaxis(c, -1, 0)
+
+    def at_bound_share(self) -> float:
+        """The share of (tick, tendon) gains within one exploration σ of a bound of ln k: where
+        exploration is clipped on one side (the linear gain's was at zero)."""
+        z = self.u[..., GAIN] / self.cfg.alpha
+        lo, hi = self.u_min[GAIN] / self.cfg.alpha, self.u_max[GAIN] / self.cfg.alpha
+        sigma = self.sigma_log_gain / (self.cfg.alpha * self.dt)  # a held draw's effect on ln k
+        return float(np.mean((z - lo < sigma) | (hi - z < sigma)))
 
     def update(self, results: list[Rollout]) -> None:
         """Table I: S per tick from the shared state cost plus each tendon's own control cost, weights
@@ -237,6 +289,7 @@ class VariableImpedancePI2:
         s = cost_to_go(
             q[None] + self.control_cost(self._noise), np.broadcast_to(phi, (self.u.shape[1], len(phi)))
         )
+        s = rank_trips(s, np.array([r.tripped for r in results]))
         p = exp_weights(s, self.cfg.h)  # (n, K, N)
         eps = np.moveaxis(self._noise, 2, 0)  # (n, K, N, 2)
         du = np.moveaxis(weighted_noise(p, eps), 0, 1)  # (N, n, 2)
@@ -255,6 +308,8 @@ def _task(p: schedule.SchedulePayload, seed: int, trial: int, index: int, noisy:
 class Learner(Protocol):
     """What `run_trials` drives: both trainers' learners."""
 
+    def payload(self) -> Any: ...
+
     def explore(self, trial: int) -> list[RolloutTask]: ...
 
     def evaluate(self, trial: int) -> list[RolloutTask]: ...
@@ -271,6 +326,23 @@ class TrialProgress:
     trial: int
     rollout_costs: list[float]
     evaluation: TrialRecord | None
+    tripped: int = 0
+
+
+@dataclass
+class Trials:
+    """What `run_trials` returns: the learning curve, the rollouts run, and those that tripped."""
+
+    curve: list[TrialRecord]
+    rollouts: int
+    tripped: int
+    faulted: int
+
+    def best(self) -> TrialRecord:
+        """The lowest-cost evaluation none of whose rollouts tripped (the first of equals); the last
+        evaluation if every one tripped."""
+        clean = [r for r in self.curve if not any(r.tripped)]
+        return min(clean, key=lambda r: r.mean) if clean else self.curve[-1]
 
 
 def run_trials(
@@ -280,28 +352,55 @@ def run_trials(
     rollout: RolloutFn,
     backend: Backend,
     on_trial: Callable[[TrialProgress], None] | None = None,
-) -> tuple[list[TrialRecord], int]:
-    """Noise-free evaluation before every `eval_every`-th trial and after the last; returns the
-    learning curve and the number of rollouts run."""
-    curve: list[TrialRecord] = []
-    count = 0
+) -> Trials:
+    """Noise-free evaluation before every `eval_every`-th trial and after the last."""
+    out = Trials([], 0, 0, 0)
 
     def evaluate(trial: int) -> TrialRecord:
         results = backend.map(rollout, learner.evaluate(trial))
-        record = TrialRecord(trial, [learner.total_cost(r) for r in results], [r.trace for r in results])
-        curve.append(record)
+        record = TrialRecord(
+            trial,
+            [learner.total_cost(r) for r in results],
+            [r.trace for r in results],
+            [r.tripped for r in results],
+            learner.payload(),
+        )
+        out.curve.append(record)
+        out.rollouts += len(results)
         return record
 
     for trial in range(trials):
         record = evaluate(trial) if trial % eval_every == 0 else None
         results = backend.map(rollout, learner.explore(trial))
         learner.update(results)
-        count += len(results) + (len(record.costs) if record else 0)
+        trips = sum(r.tripped for r in results)
+        out.rollouts += len(results)
+        out.tripped += trips
+        out.faulted += sum(bool(np.any(r.trace.get("faulted", False))) for r in results)
         if on_trial is not None:
             costs = [float(r.terminal_cost + np.sum(r.state_cost)) for r in results]
-            on_trial(TrialProgress(trial, costs, record))
-    count += len(evaluate(trials).costs)
-    return curve, count
+            on_trial(TrialProgress(trial, costs, record, trips))
+    evaluate(trials)
+    return out
+
+
+def result_of(
+    kind: str, learner: Learner, trials: Trials, provenance: dict[str, Any], **diagnostics: Any
+) -> TrainingResult:
+    """The training result: the best clean evaluation is the policy kept, the final one beside it."""
+    best = trials.best()
+    return TrainingResult(
+        kind,
+        best.payload,
+        trials.curve,
+        {**provenance, "policy": f"best noise-free evaluation, trial {best.trial}"},
+        trials.rollouts,
+        final_payload=learner.payload(),
+        best_trial=best.trial,
+        tripped=trials.tripped,
+        faulted=trials.faulted,
+        diagnostics=diagnostics,
+    )
 
 
 def train(
@@ -314,14 +413,14 @@ def train(
 ) -> TrainingResult:
     """`cfg.trials` PI² trials from the initial schedule; `rollout` must be picklable for pools."""
     learner = VariableImpedancePI2(cfg, gain_ma_per_mm, reference_m)
-    curve, count = run_trials(learner, cfg.trials, cfg.eval_every, rollout, backend, on_trial)
+    trials = run_trials(learner, cfg.trials, cfg.eval_every, rollout, backend, on_trial)
     provenance = {
         "algorithm": ALGORITHM,
         "hyperparameters": asdict(cfg),
         "seed": cfg.seed,
         "data_sha256": _sha256(gain_ma_per_mm, reference_m),
     }
-    return TrainingResult(schedule.KIND, learner.payload(), curve, provenance, count)
+    return result_of(schedule.KIND, learner, trials, provenance, gain_at_bound_share=learner.at_bound_share())
 
 
 def _sha256(*arrays: np.ndarray) -> str:

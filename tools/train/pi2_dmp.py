@@ -5,7 +5,8 @@ From "Reinforcement Learning and Synergistic Control of the ACT Hand" (Table 1):
 rollouts by exp(−h (S − min S)/(max S − min S)); the noise each tick could have caused is its
 projection M_t δθ onto the basis functions active at t; the per-tick updates are averaged over time
 (uniformly as in the seed, or weighted by remaining horizon and basis activation as in the PI² JMLR
-paper) and added to θ. The maths is shared with the variable-impedance trainer (`pi2`).
+paper) and added to θ. A rollout that tripped ranks below every clean one. The maths is shared with
+the variable-impedance trainer (`pi2`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ from spinal.tools.train.pi2 import (
     cost_to_go,
     exp_weights,
     project_noise,
+    rank_trips,
+    result_of,
     run_trials,
     time_average,
     weighted_noise,
@@ -61,10 +64,10 @@ class DmpPI2Config:
     # demonstration's θ is of order α_z·β_z ≈ 156: 50 perturbs the path by about a third of its forcing.
     sigma_theta: float = 50.0
     control_cost: float = 1e-6  # R = control_cost·I on (θ + M δθ), per tick (no value in the seed)
-    # "remaining": (N − i)·ψ_j-weighted mean per kernel (the PI² JMLR paper); "uniform": the plain
-    # 1/(N − 1) mean of seed 001 Table 1, which spreads each kernel's step over every tick, so with
-    # 50 kernels it moves θ far less per trial for the same σ.
-    time_weighting: str = "remaining"
+    # "uniform": the plain 1/(N − 1) mean of seed 001 Table 1, which spreads each kernel's step over
+    # every tick, so with 50 kernels it moves θ far less per trial for the same σ; "remaining":
+    # (N − i)·ψ_j-weighted mean per kernel (the PI² JMLR paper), an option beyond seed 001.
+    time_weighting: str = "uniform"
     # Dimensions PI² leaves as they are (no exploration, so no update): seed 001's tasks 2–3 keep the
     # thumb's eight tendons at rest while the index finger learns.
     frozen: tuple[int, ...] = ()
@@ -133,6 +136,7 @@ class DmpPI2:
         sampled = self.theta[:, None, None, :] + eps_t
         ctrl = self.cfg.control_cost * np.sum(sampled**2, axis=-1)  # (D, K, N)
         s = cost_to_go(q[None] + ctrl, np.broadcast_to(phi, (self.theta.shape[0], len(phi))))
+        s = rank_trips(s, np.array([r.tripped for r in results]))
         dtheta_t = weighted_noise(exp_weights(s, self.cfg.h), eps_t)  # (D, N, M)
         weights = None
         if self.cfg.time_weighting == "remaining":  # (N − i) times each kernel's normalised activation
@@ -159,7 +163,7 @@ def train(
     """`cfg.trials` PI² trials from the template's fitted θ (its kind, `dmp` or `synergy`, is the
     control space); `rollout` must be picklable for pools."""
     learner = DmpPI2(cfg, template)
-    curve, count = run_trials(learner, cfg.trials, cfg.eval_every, rollout, backend, on_trial)
+    trials = run_trials(learner, cfg.trials, cfg.eval_every, rollout, backend, on_trial)
     provenance = {
         "algorithm": ALGORITHM,
         "hyperparameters": asdict(cfg),
@@ -167,4 +171,4 @@ def train(
         "space": learner.kind,
         "data_sha256": hashlib.sha256(_ENCODERS[learner.kind](template)).hexdigest(),
     }
-    return TrainingResult(learner.kind, learner.payload(), curve, provenance, count)
+    return result_of(learner.kind, learner, trials, provenance)

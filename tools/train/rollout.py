@@ -31,11 +31,14 @@ class RolloutTask:
 @dataclass(frozen=True)
 class Rollout:
     """Per-tick state cost q(x_t) (control cost excluded: the trainer adds it), the terminal cost
-    φ(x_T), and whatever signals the caller wants kept for plots (switch_m, currents, lengths)."""
+    φ(x_T), whatever signals the caller wants kept for plots (switch_m, currents, lengths), and whether
+    the rollout tripped (the supervisor stopped it, or it left the training window): the trainer ranks
+    a tripped rollout below every clean one."""
 
     state_cost: np.ndarray
     terminal_cost: float
     trace: dict[str, np.ndarray] = field(default_factory=dict)
+    tripped: bool = False
 
 
 RolloutFn = Callable[[RolloutTask], Rollout]

@@ -99,8 +99,9 @@ def train(
     return RunReport(setup, result, backend, n, time.perf_counter() - start, cpu, os.getloadavg())
 
 
-def policy_file(report: RunReport) -> bytes:
-    """The learned policy as the daemon loads it, with the trainer's provenance."""
+def policy_file(report: RunReport, final: bool = False) -> bytes:
+    """The learned policy as the daemon loads it, with the trainer's provenance: the best noise-free
+    evaluation that did not trip (or, `final`, the controls after the last trial)."""
     setup, result = report.setup, report.result
     cfg = finger_rollout.task_config(setup.rig_task)
     spec = cfg.rig()
@@ -113,6 +114,8 @@ def policy_file(report: RunReport) -> bytes:
         "rollouts": result.rollouts,
         "trainer": "spinal train",
     }
+    if final:
+        provenance["policy"] = f"final controls, after trial {setup.learner.trials}"
     manifest = finger_rollout.manifest_for(
         result.kind,
         spec.names,  # type: ignore[attr-defined]
@@ -121,7 +124,8 @@ def policy_file(report: RunReport) -> bytes:
         version=str(setup.learner.seed),
         provenance=_plain(provenance),
     )
-    return pack_bundle(manifest, ENCODERS[result.kind](result.payload))
+    payload = result.final_payload if final else result.payload
+    return pack_bundle(manifest, ENCODERS[result.kind](payload))
 
 
 def _plain(x: Any) -> Any:
@@ -137,21 +141,34 @@ def _plain(x: Any) -> Any:
     return x
 
 
+def evaluation_doc(task: finger_rollout.RigTask, record: pi2.TrialRecord, base: float) -> dict[str, Any]:
+    """One noise-free evaluation in the summary: costs, headline per rollout, trips, largest excursion."""
+    headline = "travel_cm" if task.task == finger_rollout.SWITCH else "rotation_deg"
+    return {
+        "trial": record.trial,
+        "mean": record.mean,
+        "std": record.std,
+        "normalised_mean": record.mean / base,
+        "normalised_std": record.std / base,
+        headline: [round(finger_rollout.travel(task, tr), 3) for tr in record.traces],
+        "at_end": [round(finger_rollout.at_end(task, tr), 3) for tr in record.traces],
+        "tripped": [bool(t) for t in record.tripped],
+        "max_excursion_mm": [round(1000.0 * float(np.abs(tr["length_m"]).max()), 2) for tr in record.traces],
+    }
+
+
 def summary(report: RunReport) -> dict[str, Any]:
-    """The JSON summary: costs, the task's headline before and after, rollouts and what it took."""
+    """The JSON summary: costs, the task's headline before, at the best evaluation and after the last
+    trial, the rollouts, the trips, and what it took."""
     setup, result = report.setup, report.result
     curve = result.curve
     base = curve[0].mean
     headline = "travel_cm" if setup.rig_task.task == finger_rollout.SWITCH else "rotation_deg"
+    docs = [evaluation_doc(setup.rig_task, r, base) for r in curve]
+    best = next(d for d in docs if d["trial"] == result.best_trial)
 
-    def heads(record: pi2.TrialRecord) -> list[float]:
-        return [round(finger_rollout.travel(setup.rig_task, tr), 3) for tr in record.traces]
-
-    def at_end(record: pi2.TrialRecord) -> float:
-        tr = record.traces[0]
-        if "switch_m" in tr:
-            return round(100.0 * float(tr["switch_m"][0] - tr["switch_m"][-1]), 3)
-        return round(float(np.degrees(tr["knob_rad"][-1] - tr["knob_rad"][0])), 3)
+    def mean(doc: dict[str, Any], key: str) -> float:
+        return float(np.mean(doc[key]))
 
     spec = finger_rollout.task_config(setup.rig_task).rig()
     return _plain(
@@ -166,26 +183,24 @@ def summary(report: RunReport) -> dict[str, Any]:
             "initial_cost": base,
             "final_cost": curve[-1].mean,
             "final_cost_normalised": curve[-1].mean / base,
-            f"initial_{headline}": float(np.mean(heads(curve[0]))),
-            f"final_{headline}": float(np.mean(heads(curve[-1]))),
-            f"final_{headline}_at_end": at_end(curve[-1]),
+            "best_trial": result.best_trial,
+            "best_cost_normalised": best["normalised_mean"],
+            f"initial_{headline}": mean(docs[0], headline),
+            f"best_{headline}": mean(best, headline),
+            f"best_{headline}_at_end": mean(best, "at_end"),
+            f"final_{headline}": mean(docs[-1], headline),
+            f"final_{headline}_at_end": mean(docs[-1], "at_end"),
+            "policy_file_holds": "best",
             "rollouts": result.rollouts,
+            "tripped_rollouts": result.tripped,
+            "faulted_rollouts": result.faulted,
+            "diagnostics": result.diagnostics,
             "wall_s": round(report.wall_s, 2),
             "cpu_s": round(report.cpu_s, 2),
             "backend": report.backend,
             "workers": report.workers,
             "load_avg": [round(x, 2) for x in report.load_avg],
-            "curve": [
-                {
-                    "trial": r.trial,
-                    "mean": r.mean,
-                    "std": r.std,
-                    "normalised_mean": r.mean / base,
-                    "normalised_std": r.std / base,
-                    headline: heads(r),
-                }
-                for r in curve
-            ],
+            "curve": docs,
             "provenance": result.provenance,
         }
     )
@@ -199,25 +214,31 @@ def write_outputs(report: RunReport, out: Path) -> dict[str, Path]:
     setup, result = report.setup, report.result
     paths = {
         "policy": out / f"{setup.name}.spol",
+        "final_policy": out / f"{setup.name}-final.spol",
         "curve": out / "learning_curve.png",
         "rollouts": out / "rollouts.png",
         "summary": out / "summary.json",
     }
     atomic_write(paths["policy"], policy_file(report))
+    atomic_write(paths["final_policy"], policy_file(report, final=True))
     doc = summary(report)
     plot_learning(paths["curve"], {setup.name: [(f"seed {setup.learner.seed}", doc["curve"])]})
     spec = finger_rollout.task_config(setup.rig_task).rig()
     first, last = result.curve[0], result.curve[-1]
+    best = next(r for r in result.curve if r.trial == result.best_trial)
     plot_rollouts(
         paths["rollouts"],
         {
             f"before learning (trial {first.trial})": first.traces[0],
+            f"best evaluation (trial {best.trial})": best.traces[0],
             f"after learning (trial {last.trial})": last.traces[0],
         },
         spec.names,  # type: ignore[attr-defined]
         spec.rate_hz,
     )
-    np.savez_compressed(out / "rollouts.npz", **_traces(first, "before"), **_traces(last, "after"))
+    np.savez_compressed(
+        out / "rollouts.npz", **_traces(first, "before"), **_traces(best, "best"), **_traces(last, "after")
+    )
     paths["traces"] = out / "rollouts.npz"
     doc["files"] = {k: str(v.name) for k, v in paths.items()}
     paths["summary"].write_text(json.dumps(doc, indent=1))
