@@ -179,6 +179,7 @@ def synergy_template(
         "jacobian_fit_dropped_share": fit.dropped_share,
         "jacobian_fit_peak_command_ma": round(fit.peak_command_ma, 1),
         "jacobian": np.round(jac, 9).tolist(),
+        "activation_synergies": np.round(act, 3).tolist(),
         "positively_spans": synergy.positively_spans(jac),
     }
     return payload, notes
