@@ -184,6 +184,28 @@ def test_update_per_tick_moves_towards_the_cheaper_rollout() -> None:
     np.testing.assert_allclose(learner.u, np.clip(expected, learner.u_min, learner.u_max), rtol=1e-9)
 
 
+def test_update_follows_the_clean_rollout_over_a_cheaper_one_that_tripped() -> None:
+    learner = _learner(r_gain=0.0)
+    u0 = learner.u.copy()
+    learner.explore(0)
+    noise = learner._noise.copy()
+    # Rollout 0 is cheaper at every tick but tripped: the update follows rollout 1.
+    learner.update([Rollout(np.full(4, 1.0), 5.0, tripped=True), Rollout(np.full(4, 10.0), 5.0)])
+    a = math.exp(-10.0)
+    expected = u0 + (noise[1] + a * noise[0]) / (1.0 + a)
+    np.testing.assert_allclose(learner.u, np.clip(expected, learner.u_min, learner.u_max), rtol=1e-9)
+    template = _dmp_template(toy.PointMass())
+    dmp_learner = pi2_dmp.DmpPI2(pi2_dmp.DmpPI2Config(rollouts=2, control_cost=0.0), template)
+    dmp_learner.explore(0)
+    eps = dmp_learner._noise.copy()  # (D, K, M)
+    n = toy.PointMass().ticks
+    step = dmp_learner.update([Rollout(np.full(n, 1.0), 5.0, tripped=True), Rollout(np.full(n, 10.0), 5.0)])
+    # Every tick weighs rollout 1 by 1/(1 + a): the plain time average of its projected noise.
+    g = dmp_learner.basis(n)
+    projected = project_noise(g, np.ones(g.shape[1]), eps[:, :, None, :])  # (D, K, N, M)
+    np.testing.assert_allclose(step, ((projected[:, 1] + a * projected[:, 0]) / (1 + a)).mean(axis=1))
+
+
 def test_experiment_one_learns_gains_only() -> None:
     learner = _learner(learn_references=False)
     learner.explore(0)
