@@ -327,6 +327,7 @@ class TrialProgress:
     rollout_costs: list[float]
     evaluation: TrialRecord | None
     tripped: int = 0
+    rollouts: list[Rollout] = field(default_factory=list)
 
 
 @dataclass
@@ -379,7 +380,7 @@ def run_trials(
         out.faulted += sum(bool(np.any(r.trace.get("faulted", False))) for r in results)
         if on_trial is not None:
             costs = [float(r.terminal_cost + np.sum(r.state_cost)) for r in results]
-            on_trial(TrialProgress(trial, costs, record, trips))
+            on_trial(TrialProgress(trial, costs, record, trips, results))
     evaluate(trials)
     return out
 

@@ -8,7 +8,7 @@ import os
 import resource
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,7 @@ class RunReport:
     wall_s: float
     cpu_s: float  # this process and every process below it (pool workers, Ray's processes)
     load_avg: tuple[float, float, float]
+    explored: list[float] = field(default_factory=list)  # each trial's largest exploring headline
 
 
 def _descendants_cpu_s() -> float:
@@ -81,6 +82,13 @@ def train(
 ) -> RunReport:
     """PI² on the setup, its rollouts wherever `backend` runs them (each worker with its own emulator)."""
     start, cpu0 = time.perf_counter(), _cpu_s()
+    explored: list[float] = []
+
+    def progress(p: TrialProgress) -> None:
+        explored.append(max(finger_rollout.travel(setup.rig_task, r.trace) for r in p.rollouts))
+        if on_trial is not None:
+            on_trial(p)
+
     with make_backend(
         backend,
         workers=workers,
@@ -91,12 +99,13 @@ def train(
         rollout = finger_rollout.run_in_worker
         if isinstance(setup.learner, pi2.VariableImpedanceConfig):
             init = setup.initial
-            result = pi2.train(setup.learner, init.gain_ma_per_mm, init.reference_m, rollout, pool, on_trial)
+            result = pi2.train(setup.learner, init.gain_ma_per_mm, init.reference_m, rollout, pool, progress)
         else:
-            result = pi2_dmp.train(setup.learner, setup.initial, rollout, pool, on_trial)
+            result = pi2_dmp.train(setup.learner, setup.initial, rollout, pool, progress)
         n = pool.workers
         cpu = _cpu_s() - cpu0  # before the workers go (Ray's are not our children once stopped)
-    return RunReport(setup, result, backend, n, time.perf_counter() - start, cpu, os.getloadavg())
+    wall = time.perf_counter() - start
+    return RunReport(setup, result, backend, n, wall, cpu, os.getloadavg(), [round(x, 3) for x in explored])
 
 
 def policy_file(report: RunReport, final: bool = False) -> bytes:
@@ -201,6 +210,7 @@ def summary(report: RunReport) -> dict[str, Any]:
             "workers": report.workers,
             "load_avg": [round(x, 2) for x in report.load_avg],
             "curve": docs,
+            f"explored_{headline}_max": report.explored,
             "provenance": result.provenance,
         }
     )
