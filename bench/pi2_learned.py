@@ -15,14 +15,12 @@ import json
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from bench.common import emit, machine
 from spinal.device_sim.lockstep import Lockstep, fresh_channels
-from spinal.device_sim.rigs.finger.demonstration import DEMO_END_POSE
-from spinal.device_sim.rigs.finger.demonstration import _pushed_knob as pushed_knob
-from spinal.device_sim.rigs.finger.plant import JOINTS, FingerPlant
+from spinal.device_sim.rigs.finger.demonstration import reach_limit
+from spinal.device_sim.rigs.finger.plant import FingerPlant
 from spinal.firmware_host.daemon import RunOptions
 from spinal.firmware_host.policy_loader import load_for_rig
 from spinal.firmware_host.supervisor import RUNNING
@@ -34,20 +32,8 @@ REPLAY_SEEDS = (101, 102, 103)
 
 
 def x_reach() -> float:
-    """x_reach of the demonstration's flexion: the pose path of the demonstration continued past its end
-    pushes the switch kinematically (as the demonstration is recorded) until the pad slides off the
-    lever's free end; the lowest switch position reached in contact."""
-    plant = FingerPlant()
-    m = plant.model
-    d = mujoco.MjData(m)
-    qadr = [m.jnt_qposadr[m.joint(j).id] for j in JOINTS]
-    switch = int(m.jnt_qposadr[m.joint("switch").id])
-    pad, knob = m.geom("pad").id, m.geom("knob").id
-    start, x = plant.start_pose, plant.X_MAX
-    for s in np.linspace(0.0, 2.5, 2000):
-        d.qpos[qadr] = start + s * (DEMO_END_POSE - start)
-        x = pushed_knob(m, d, switch, x, pad, knob, plant.X_MIN)
-    return x
+    """x_reach of the demonstration's flexion, on the plant's own geometry."""
+    return reach_limit(FingerPlant())
 
 
 def run_task(run_dir: Path) -> tuple[bytes, RigTask]:

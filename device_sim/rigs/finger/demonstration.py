@@ -91,3 +91,18 @@ def record_demonstration(
     lengths.flags.writeable = False
     switch.flags.writeable = False
     return Demonstration(rate_hz=rate_hz, tendon_names=TENDONS, lengths_m=lengths, switch_m=switch)
+
+
+def reach_limit(plant: FingerPlant) -> float:
+    """x_reach of the demonstration's flexion (seed 000 Fig. 3): the lowest switch position its pose path,
+    continued past the demonstration's end, keeps the pad on the knob before sliding off its free end."""
+    m = plant.model
+    d = mujoco.MjData(m)
+    qadr = [m.jnt_qposadr[m.joint(j).id] for j in JOINTS]
+    switch = int(m.jnt_qposadr[m.joint("switch").id])
+    pad, knob = m.geom("pad").id, m.geom("knob").id
+    start, x = plant.start_pose, plant.X_MAX
+    for s in np.linspace(0.0, 2.5, 2000):
+        d.qpos[qadr] = start + s * (DEMO_END_POSE - start)
+        x = _pushed_knob(m, d, switch, x, pad, knob, plant.X_MIN)
+    return x
