@@ -28,9 +28,9 @@ from spinal.firmware_host.policy_loader import (
     load_for_rig,
     rig_trust,
 )
-from spinal.firmware_host.policy_store import PolicyStore
+from spinal.firmware_host.policy_store import PolicyStore, StoreError
 from spinal.firmware_host.rig import BuildContext, RigSpec
-from spinal.firmware_host.rig_run import PolicySlot, RigRun
+from spinal.firmware_host.rig_run import RigRun
 from spinal.firmware_host.shadow import ShadowRun
 from spinal.firmware_host.supervisor import SafetyState
 from spinal.firmware_host.transports.bus_load import BusLoad, FrameFlow, SerialLoad, bus_load, serial_load
@@ -41,6 +41,7 @@ from spinal.policies.base import Policy
 from spinal.rt.clock import Clock, MonotonicClock, SimClock
 from spinal.rt.process import ProcessReport, apply_process_setup, gc_paused
 from spinal.rt.scheduler import Phase, Scheduler, TickInfo
+from spinal.rt.telemetry import WriteFailure
 
 log = logging.getLogger(__name__)
 
@@ -147,6 +148,8 @@ class Daemon:
         self._now_ns = 0
         self._mailbox: queue.SimpleQueue[tuple[Callable[[int, int], Any], Future[Any]]] = queue.SimpleQueue()
         self._estop_requests: list[str] = []
+        self._control_lost: list[tuple[str, int]] = []  # cause, when it was heard (ns)
+        self.control_faults: list[dict[str, Any]] = []
         self._stop_requested = threading.Event()
         self._done = threading.Event()
         self._end_tick = 1 << 62
@@ -162,6 +165,7 @@ class Daemon:
             loaded[spec.name] = chosen
         loop_priority = None if options.lockstep else config.process.sched_fifo_priority
         self.recorder = CanRecorder(options.can_log, loop_priority) if options.can_log else None
+        self.can_log: dict[str, Any] | None = None  # what the CAN log holds and lost, once closed
         self.can_ports: dict[str, CanPort] = {}
         self.serial_ports: dict[str, SerialPort] = {}
         try:
@@ -191,6 +195,9 @@ class Daemon:
                         telemetry_capacity=config.telemetry_capacity,
                         lockstep=options.lockstep,
                         header=self._telemetry_header(spec, runtime, loaded[spec.name]),
+                        rigs_in_loop=len(config.rigs),
+                        loop_priority=loop_priority,
+                        loop_cpus=config.process.cpu_affinity,
                     )
                 )
         except (TransportError, SerialError, OSError) as exc:
@@ -213,12 +220,13 @@ class Daemon:
         trust = rig_trust(spec)
         store = self.store
         base_hz = self.config.loop.base_hz
+        n_rigs = len(self.config.rigs)
         if use_store and store is not None:
             sha = store.active(spec.kind)
             if sha is not None:
-                try:
-                    loaded = load_for_rig(store.get(sha), spec, base_hz, trust)
-                except PolicyRejected as exc:
+                try:  # under the rig's trust rules of today, whatever they were when it was activated
+                    loaded = load_for_rig(store.get(sha), spec, base_hz, trust, rigs_in_loop=n_rigs)
+                except (PolicyRejected, StoreError) as exc:  # refused, or its file is not what was stored
                     self.policy_notes[spec.name] = f"the store's active policy {sha[:12]} is refused ({exc})"
                     log.error(
                         "%s: stored active policy %s refused: %s; using the config's file",
@@ -240,7 +248,7 @@ class Daemon:
         except OSError as exc:
             raise DaemonError(f"cannot read policy file {spec.policy.path}: {exc.strerror or exc}") from None
         try:
-            loaded = load_for_rig(data, spec, base_hz, trust)
+            loaded = load_for_rig(data, spec, base_hz, trust, rigs_in_loop=n_rigs)
         except PolicyRejected as exc:
             raise DaemonError(f"policy {spec.policy.path}: {exc}") from None
         self.policy_notes.setdefault(spec.name, f"the config's policy file {spec.policy.path.name}")
@@ -303,6 +311,12 @@ class Daemon:
             for r in self.rigs:
                 for cause in causes:
                     r.sequencer.estop(cause, tick // r.divisor, now)
+        if self._control_lost:
+            causes, self._control_lost = self._control_lost, []
+            for cause, heard_ns in causes:
+                self.control_faults.append({"tick": tick, "t_ns": now, "heard_ns": heard_ns, "cause": cause})
+                for r in self.rigs:
+                    r.supervisor.fault(cause, tick // r.divisor, now)
         if not self._mailbox.empty():
             self._run_commands(tick, now)
         if tick >= self._end_tick:
@@ -355,18 +369,22 @@ class Daemon:
     def activate(self, loaded: LoadedPolicy) -> int:
         """Swap a rig's running policy at a tick boundary: reference swaps only, nothing built on the loop."""
         run = self.rig(loaded.rig)
-        slot = PolicySlot(loaded, since_tick=0)
+        slot = run.new_slot(loaded)
         record = loaded.describe()
 
         def swap(tick: int, now: int) -> int:
             run.swap(slot, record)
             return tick
 
-        return int(self.post(swap))
+        try:
+            return int(self.post(swap))
+        except TimeoutError:
+            slot.call.close()
+            raise
 
     def set_shadow(self, loaded: LoadedPolicy | None, rig: str | None = None) -> int:
         run = self.rig(loaded.rig if loaded is not None else rig)
-        shadow = ShadowRun(loaded, run.signals.actuated_spec) if loaded is not None else None
+        shadow = ShadowRun(loaded, run.signals.actuated_spec, run.timing) if loaded is not None else None
         return int(self.post(lambda tick, now: (run.set_shadow(shadow), tick)[1]))
 
     def arm(self, rig: str | None = None) -> str:
@@ -399,9 +417,18 @@ class Daemon:
         """Latch an e-stop on every rig at the next tick boundary, and send it to every actuator."""
         self._estop_requests.append(cause)
 
+    def control_lost(self, cause: str) -> None:
+        """The control process died: nothing could stop or arm a rig now, so each latches SAFE at the
+        next tick boundary (signal-safe; the cause goes in the summary)."""
+        self._control_lost.append((cause, self.clock.now_ns()))
+
     @property
     def finished(self) -> bool:
         return self._done.is_set()
+
+    def safety_state(self) -> str:
+        """Every rig's safety state, comma-separated: cheap, for the control side's stops."""
+        return ",".join(r.supervisor.state.name for r in self.rigs)
 
     def status(self) -> dict[str, Any]:
         """A snapshot for `spinal status`, read from another thread (values may be a tick apart)."""
@@ -490,6 +517,7 @@ class Daemon:
             shas = {}
             try:
                 for r in self.rigs:
+                    r.close()
                     shas[r.name] = r.ring.close()
             finally:
                 self._close_ports()
@@ -501,9 +529,14 @@ class Daemon:
     @staticmethod
     def _save_stats(telemetry: Path, stats: dict[str, Any], summary: dict[str, Any]) -> None:
         """The loop's histograms and the summary beside the log (kept out of it: they are not
-        deterministic, the log is)."""
+        deterministic, the log is); a disk that refuses it is reported in the summary."""
         path = telemetry.with_name(telemetry.name + ".stats.json")
-        path.write_text(json.dumps({"summary": summary, "histograms": stats}, indent=1))
+        try:
+            path.write_text(json.dumps({"summary": summary, "histograms": stats}, indent=1))
+        except OSError as exc:
+            failure = WriteFailure.of(path, exc)
+            log.error("stats: writing %s failed (%s)", path, failure.error)
+            summary["write_failures"].append({"record": "stats", "file": str(path), "error": failure.error})
 
     def _close_ports(self) -> None:
         self._done.set()
@@ -511,6 +544,7 @@ class Daemon:
             port.close()
         if self.recorder is not None:
             self.recorder.close()
+            self.can_log = self.recorder.report()
             self.recorder = None
 
     def telemetry(self, rig: str | None = None) -> tuple[dict[str, Any], Any]:
@@ -538,6 +572,42 @@ class Daemon:
                 load.bus: {"share": round(load.share, 4), "frames_per_s": round(load.frames_per_s, 1)}
                 for load in self.bus_loads
             },
+            "control_lost": [
+                {
+                    "tick": f["tick"],
+                    "t_s": round((f["t_ns"] - t0) / 1e9, 6),
+                    "heard_t_s": round((f["heard_ns"] - t0) / 1e9, 6),
+                    "cause": f["cause"],
+                }
+                for f in self.control_faults
+            ],
             "process": self.process_report.as_dict() if self.process_report else None,
             "process_described": self.process_report.describe() if self.process_report else None,
+            "can_log": self.can_log,
+            "write_failures": self._write_failures(rigs),
         }
+
+    def _write_failures(self, rigs: dict[str, Any]) -> list[dict[str, Any]]:
+        """Every record the disk stopped taking (disk full, a file-size limit): which, why, what was lost."""
+        out = [
+            {
+                "record": "telemetry",
+                "rig": name,
+                "file": t["path"],
+                "error": t["error"],
+                "rows_not_written": t["not_written"],
+            }
+            for name, r in rigs.items()
+            if (t := r["telemetry"])["error"]
+        ]
+        log_ = self.can_log
+        if log_ is not None and log_["error"]:
+            out.append(
+                {
+                    "record": "CAN log",
+                    "file": log_["path"],
+                    "error": log_["error"],
+                    "frames_not_written": log_["not_written"],
+                }
+            )
+        return out

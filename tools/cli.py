@@ -11,7 +11,9 @@ import logging
 import os
 import signal
 import sys
+import tempfile
 from pathlib import Path
+from typing import Any
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -69,6 +71,7 @@ EXIT_SAFE = 3
 EXIT_ARMING_TIMEOUT = 4
 EXIT_ESTOP = 5
 EXIT_BUS_LOST = 6
+EXIT_RECORD_LOST = 7  # the run was clean, but a record file (telemetry, CAN log, stats, plot) is incomplete
 EXIT_INTERRUPTED = 130  # the shell's 128 + SIGINT, for Ctrl-C before a run has started
 
 
@@ -83,6 +86,8 @@ def run_exit_code(summary: dict) -> int:
         return EXIT_ARMING_TIMEOUT
     if any(t["to"] == "SAFE" for r in rigs for t in r["safety_transitions"]):
         return EXIT_SAFE
+    if summary.get("write_failures"):
+        return EXIT_RECORD_LOST
     return EXIT_OK
 
 
@@ -112,6 +117,11 @@ def _apply_run_overrides(config, args: argparse.Namespace):  # type: ignore[no-u
     return config
 
 
+def _estop_on_sigusr1(daemon: Any) -> None:
+    """SIGUSR1 e-stops every rig: the stop that needs no connection and no control process."""
+    signal.signal(signal.SIGUSR1, lambda signum, frame: daemon.request_estop("e-stop by signal SIGUSR1"))
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from spinal.firmware_host.config import ConfigError, load_config
     from spinal.firmware_host.daemon import Daemon, DaemonError, RunOptions
@@ -132,15 +142,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     from spinal.firmware_host.control.process import ControlError, ControlProcess
     from spinal.firmware_host.policy_store import PolicyStore, StoreError
 
+    refused = _check_view_and_mcap(args)
+    if refused:
+        print(f"spinal run: {refused}", file=sys.stderr)
+        return EXIT_REFUSED
+    scratch = tempfile.TemporaryDirectory(prefix="spinal-run-") if args.mcap and not args.telemetry else None
     emulator_proc = None
     emulator_thread = None
     control: ControlProcess | None = None
+    view = None
     try:
         config = _apply_run_overrides(load_config(args.config), args)
         emulated = [r for r in config.rigs if r.emulator_section().get("enabled")]
         if args.lockstep and len(emulated) != len(config.rigs):
             raise ConfigError("--lockstep runs the emulator in-process; it cannot drive real boards")
         telemetry = Path(args.telemetry) if args.telemetry else None
+        if scratch is not None:  # --mcap without --telemetry: the MCAP is written from a scratch log
+            telemetry = Path(scratch.name) / "run.tlm"
+        if args.view and (args.lockstep or not config.control.enabled):
+            raise ConfigError(
+                "--view reads the daemon through its control channel: it needs a real-time run with "
+                "[control] enabled (not --lockstep or --no-control)"
+            )
         options = RunOptions(
             duration_s=args.duration or None,
             lockstep=args.lockstep,
@@ -152,6 +175,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             # deadline); it binds first, so a port in use is refused before any store, bus or
             # emulator is opened.
             control = ControlProcess.start(config)
+        if args.view:
+            from spinal.tools.live_view import ViewProcess
+
+            assert control is not None
+            view = ViewProcess.start(
+                control.address, Path(args.config).resolve(), args.view, config.process.control_cpu_affinity
+            )
+            print(f"spinal run: live view on {view.url} (Foxglove: Open connection)", file=sys.stderr)
         store = None
         if config.store_dir is not None and not args.lockstep:
             store = PolicyStore(config.store_dir)  # a damaged store is named file by file
@@ -165,7 +196,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             if emulated and args.emulator == "process":
                 from spinal.device_sim.process import EmulatorProcess
 
-                emulator_proc = EmulatorProcess(Path(args.config), seed=args.seed)
+                emulator_proc = EmulatorProcess(
+                    Path(args.config), seed=args.seed, cpus=config.process.emulator_cpu_affinity
+                )
                 config = config.with_bus_addresses(
                     {b: a for b, a in emulator_proc.addresses.items() if b in {x.name for x in config.buses}}
                 )
@@ -175,12 +208,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                 emulator_thread = EmulatorThread(config)
             daemon = Daemon(config, options, store=store)
             run = daemon.run
+            _estop_on_sigusr1(daemon)  # before the channel serves: whoever can reach it can signal too
             if control is not None:
                 control.attach(daemon)  # after the daemon recorded its starting policies in the store
             if emulator_thread is not None:
                 emulator_thread.start()
     except (ConfigError, DaemonError, ControlError, StoreError, ValueError, OSError, RuntimeError) as exc:
         print(f"spinal run: {exc}", file=sys.stderr)
+        if view is not None:
+            view.stop()
         if control is not None:
             control.stop()
         for thing in (emulator_thread, emulator_proc):
@@ -193,10 +229,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    _estop_on_sigusr1(daemon)
     try:
         summary = run()
         add_measured_load(summary, config)
+        _add_child_affinity(summary, daemon, emulator_proc, control)
+        if emulator_proc is not None:  # an emulator that died under the run says so here, not only in the log
+            summary["emulator"] = {"pid": emulator_proc.pid, "died": emulator_proc.death}
     finally:
+        if view is not None:
+            view.stop()
         if control is not None:
             control.stop()
         for thing in (emulator_thread, emulator_proc):
@@ -211,14 +253,76 @@ def cmd_run(args: argparse.Namespace) -> int:
             out = Path(args.plot)
             if len(summary["rigs"]) > 1:
                 out = out.with_name(f"{out.stem}.{name}{out.suffix}")
-            plot_run(Path(path), out)
+            try:
+                plot_run(Path(path), out)
+            except OSError as exc:  # a full disk: said in the summary, like the records it could not hold
+                summary["write_failures"].append(
+                    {"record": "plot", "file": str(out), "error": exc.strerror or str(exc)}
+                )
+                continue
             plots.append(str(out))
         summary["plot"] = plots
+    if args.mcap:
+        refused = _write_run_mcap(summary, Path(args.mcap), scratch)
+        if refused:
+            print(f"spinal run: {refused}", file=sys.stderr)
+    if view is not None:
+        summary["view"] = view.url
     if args.json:
         print(json.dumps(summary))
     else:
         print(format_summary(summary))
     return run_exit_code(summary)
+
+
+def _check_view_and_mcap(args: argparse.Namespace) -> str | None:
+    """What refuses --view or --mcap before anything starts (an address off loopback, a missing extra)."""
+    if args.view:
+        from spinal.tools.live_view import ViewError, check_view
+
+        try:
+            check_view(args.view)
+        except ViewError as exc:
+            return f"--view: {exc}"
+    if args.mcap:
+        from spinal.tools.mcap_export import check_writer
+
+        try:
+            check_writer(Path(args.mcap))
+        except ValueError as exc:
+            return f"--mcap: {exc}"
+    return None
+
+
+def _write_run_mcap(summary: dict[str, Any], out: Path, scratch: Any) -> str | None:
+    """--mcap: the run's telemetry as MCAP, after the run (the loop never pays for it)."""
+    from spinal.tools.mcap_export import write_mcap
+    from spinal.tools.telemetry import read
+
+    try:
+        tlms = [read(r["telemetry"]["path"]) for r in summary["rigs"].values()]
+        summary["mcap"] = write_mcap(tlms, out, summary)["path"]
+    except (ValueError, OSError) as exc:
+        return f"--mcap {out}: {exc}"
+    finally:
+        if scratch is not None:
+            for r in summary["rigs"].values():
+                r["telemetry"]["path"] = None  # the scratch log goes with its folder
+            scratch.cleanup()
+    return None
+
+
+def _add_child_affinity(summary: dict[str, Any], daemon: Any, *children: Any) -> None:
+    """The emulator's and control process's CPUs in the summary's process line, beside the loop's."""
+    from dataclasses import replace
+
+    report = daemon.process_report
+    if report is None:
+        return
+    for name, child in zip(("emulator_cpu_affinity", "control_cpu_affinity"), children, strict=True):
+        if child is not None:
+            report = replace(report, **{name: child.affinity})
+    summary["process"], summary["process_described"] = report.as_dict(), report.describe()
 
 
 def cmd_sim_serve(args: argparse.Namespace) -> int:
@@ -237,7 +341,12 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
         else:
             raise ServeError("name a rig (e.g. finger) or give --config CONFIG")
         options = ServeOptions(
-            can=args.can, pty=args.pty, rate_hz=args.rate, duration_s=args.duration, seed=args.seed
+            can=args.can,
+            pty=args.pty,
+            rate_hz=args.rate,
+            duration_s=args.duration,
+            seed=args.seed,
+            parent_pid=args.parent,
         )
         options.check()
         return serve(config, options, lambda where: print(json.dumps(where), flush=True))
@@ -286,7 +395,10 @@ def cmd_policy_verify(args: argparse.Namespace) -> int:
                 trust = TrustPolicy(True, trust.trusted_keys | trusted)
             loaded = load_policy(data, config, trust)
             bundle = loaded.bundle
-            where = f"binds to rig {loaded.rig} of {args.config}"
+            where = (
+                f"binds to rig {loaded.rig} of {args.config}, its step {loaded.step_ns / 1e6:.3g} ms at "
+                f"worst of its {loaded.budget_ns / 1e6:.3g} ms budget"
+            )
         else:
             bundle = unpack_bundle(data)
             check_trust(bundle, TrustPolicy(bool(trusted), trusted))
@@ -422,13 +534,35 @@ def cmd_telemetry_info(args: argparse.Namespace) -> int:
 def cmd_telemetry_export(args: argparse.Namespace) -> int:
     from spinal.tools.telemetry import export, read
 
+    if args.mcap:
+        return _export_mcap(args.file, Path(args.mcap))
     fmt, out = ("csv", args.csv) if args.csv else ("parquet", args.parquet)
+    if len(args.file) > 1:
+        return _fail(
+            "telemetry export", f"--{fmt} takes one .tlm file, got {len(args.file)} (--mcap takes several)"
+        )
     try:
-        tlm = read(args.file)
+        tlm = read(args.file[0])
         export(tlm, Path(out), fmt)
     except (ValueError, OSError) as exc:
         return _fail("telemetry export", exc)
     print(f"wrote {out} ({len(tlm.rows)} rows, {len(tlm.columns())} columns)")
+    return EXIT_OK
+
+
+def _export_mcap(files: list[str], out: Path) -> int:
+    """`telemetry export FILE... --mcap OUT`: the events come from the run's `.stats.json` beside them."""
+    from spinal.tools.mcap_export import summary_beside, write_mcap
+    from spinal.tools.telemetry import read
+
+    try:
+        tlms = [read(f) for f in files]
+        summary = summary_beside(Path(files[0]))
+        written = write_mcap(tlms, out, summary)
+    except (ValueError, OSError) as exc:
+        return _fail("telemetry export", exc)
+    events = "" if summary else " (no .stats.json beside it: no events)"
+    print(f"wrote {out} ({written['messages']} messages on {len(written['channels'])} channels){events}")
     return EXIT_OK
 
 
@@ -471,9 +605,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="Load CONFIG, arm every rig, run its policy under its safety supervisor, return "
         "every rig to its safe command and print a summary. In real time an emulated rig runs in its own "
         "process (`spinal sim serve`) behind USB-adapter ptys, as a bench would.",
-        epilog="exit status: 0 clean run; 2 refused to start (config, policy or bus); 3 a rig latched SAFE; "
-        "4 arming timed out; 5 e-stop; 6 a bus was lost; 1 an internal error. When several apply, the "
-        "highest in this order wins: bus lost, e-stop, arming timeout, SAFE.",
+        epilog="exit status: 0 clean run; 2 refused to start (config, policy, bus, or no room for the "
+        "telemetry); 3 a rig latched SAFE; 4 arming timed out; 5 e-stop; 6 a bus was lost; 7 a record "
+        "(telemetry, CAN log, stats or plot) could not be written in full, e.g. the disk filled: the run "
+        "itself went on untouched and the summary's write_failures names each file and what it lost; "
+        "1 an internal error. When several apply, the first in this order wins: bus lost, e-stop, "
+        "arming timeout, SAFE, record lost. Signals: SIGINT or SIGTERM finish the run; SIGUSR1 e-stops "
+        "every rig (a stop that needs no connection); a control process that dies latches every rig SAFE.",
     )
     run.add_argument("config", help="TOML config, e.g. configs/finger.toml")
     run.add_argument(
@@ -504,6 +642,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=_seed, help="emulator seed (overrides the config)")
     run.add_argument("--no-control", action="store_true", help="do not open the control channel")
     run.add_argument("--store", metavar="DIR", help="policy store directory (overrides the config)")
+    run.add_argument(
+        "--mcap",
+        metavar="OUT",
+        help="after the run, write its telemetry as MCAP for Foxglove and PlotJuggler",
+    )
+    run.add_argument(
+        "--view",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help="serve a Foxglove live view on loopback while it runs (default 127.0.0.1:8765; `spinal view`)",
+    )
     run.set_defaults(func=cmd_run)
 
     sim = sub.add_parser("sim", help="hardware emulator").add_subparsers(dest="sim_command", required=True)
@@ -522,6 +672,9 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--seed", type=_seed, default=None, help="emulator seed (default: the config's)")
     serve.add_argument("--rate", type=float, default=1000.0, help="emulator tick rate (Hz)")
     serve.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    serve.add_argument(
+        "--parent", type=int, metavar="PID", help="end when process PID ends (the daemon that started it)"
+    )
     serve.set_defaults(func=cmd_sim_serve)
 
     pol = sub.add_parser("policy", help="policy files").add_subparsers(dest="policy_command", required=True)
@@ -578,6 +731,9 @@ def build_parser() -> argparse.ArgumentParser:
     from spinal.tools.status_view import add_status_parser
 
     add_status_parser(sub)
+    from spinal.tools.live_view import add_view_parser
+
+    add_view_parser(sub)
     from spinal.tools.control_cmd import add_control_parser
 
     add_control_parser(sub)
@@ -634,11 +790,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="Columns: t_s (seconds from the run's start), tick, state and state_name, every "
         "signal as FIELD.SIGNAL (observed.FDP.length_m, command.FDP.current_mA) and the rig's extras.",
     )
-    export.add_argument("file", help="a .tlm file")
+    export.add_argument("file", nargs="+", help="a .tlm file (with --mcap: every rig's of one run)")
     where = export.add_mutually_exclusive_group(required=True)
     where.add_argument("--csv", metavar="OUT", help="write CSV here")
     where.add_argument(
         "--parquet", metavar="OUT", help="write Parquet here (the run's header in its metadata)"
+    )
+    where.add_argument(
+        "--mcap",
+        metavar="OUT",
+        help="write MCAP here: one channel per signal group of each rig, for Foxglove and PlotJuggler",
     )
     export.set_defaults(func=cmd_telemetry_export)
 
@@ -662,9 +823,14 @@ def build_parser() -> argparse.ArgumentParser:
         "report per node: heartbeat and encoder rates measured against the config's, axis state and "
         "errors, firmware; per bus: the load measured. Nothing is armed and no setpoint is sent. "
         "exit status: 0 every board answered as configured; 1 a board is silent, slow or in error; "
-        "2 refused (config or bus).",
+        "2 refused (config or bus). With --host: this machine's real-time set-up instead (kernel, "
+        "isolated CPUs, governors, SCHED_FIFO and memory-lock limits, the CPUs CONFIG would use), "
+        "each ok or warn with its fix; exit status 0 even with warnings.",
     )
-    doctor.add_argument("config", help="TOML config, e.g. configs/finger.toml")
+    doctor.add_argument("config", nargs="?", help="TOML config, e.g. configs/finger.toml")
+    doctor.add_argument(
+        "--host", action="store_true", help="check this machine's real-time set-up (CONFIG optional)"
+    )
     doctor.add_argument("--listen", type=float, default=1.0, metavar="S", help="seconds to listen per bus")
     doctor.add_argument(
         "--can", action="append", metavar="[BUS=]ADDRESS", help="override a bus address (repeatable)"
