@@ -4,8 +4,9 @@ behind SLCAN ptys, as a bench): whether the supervisor stayed out of SAFE, and i
 Target (issue 15): no learned policy trips SAFE in a real-time replay. A SAFE the machine causes (a run of
 deadline misses or a stale encoder on a loaded machine) says nothing about the policy, so such a run is
 repeated, up to `--attempts` times; a SAFE for the policy's own reason (an excursion outside the window)
-is the policy's and counts at once. Each replay also reports the largest tendon excursion while running,
-next to the same policy's largest in its lockstep evaluations, and the switch travel or knob rotation.
+is the policy's and counts at once. Each replay also reports the largest tendon excursion while running
+(over the whole run, the hold included, and over the policy's own 2 s) next to the same policy's largest in
+its lockstep evaluations (2 s), and the switch travel or knob rotation.
 
     .venv/bin/python -m bench.pi2_realtime RUN_DIR [RUN_DIR ...] [--out FILE.json] [--attempts 4]
 """
@@ -98,13 +99,15 @@ def run_once(policy: Path, task: dict[str, Any], ticks: int, folder: Path) -> di
     names = [n for n, _ in header["meta"]["signals"]["observed"]]
     n = len([x for x in names if x.endswith(".length_m")])
     running = rows[rows["state"] == RUNNING]
-    lengths = running["observed"][:, :n]
+    lengths = np.abs(running["observed"][:, :n])
+    episode = lengths[:ticks]  # the policy's own 2 s, what its lockstep evaluations measure (not the hold)
     doc: dict[str, Any] = {
         "exit": out.returncode,
         "safe": [{"tick": t["tick"], "cause": t["cause"]} for t in safe],
         "machine_safe": machine_caused(safe),
         "running_ticks": len(running),
-        "max_excursion_mm": round(1000.0 * float(np.abs(lengths).max()), 2) if len(lengths) else None,
+        "max_excursion_mm": round(1000.0 * float(lengths.max()), 2) if len(lengths) else None,
+        "episode_max_excursion_mm": round(1000.0 * float(episode.max()), 2) if len(episode) else None,
         "lateness_p99_us": summary["lateness_us"].get("p99"),
         "missed_deadlines": summary["missed_deadlines"],
     }

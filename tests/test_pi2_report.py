@@ -16,6 +16,7 @@ from spinal.tools.train import experiments, run
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "data" / "pi2"
 PAGE = ROOT / "docs" / "results-pi2.md"
+QUICK = {"trials": 2, "subsample": 8, "rollouts": 3, "eval_rollouts": 1}
 
 
 def test_the_committed_page_is_what_its_json_gives() -> None:
@@ -42,14 +43,26 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two runs in a quick form (the demonstration 8x faster, two trials of three rollouts), written as
     `spinal train` writes them."""
     root = tmp_path_factory.mktemp("pi2-report")
-    short = {"trials": 2, "subsample": 8, "rollouts": 3, "eval_rollouts": 1}
     setups = [
-        experiments.variable_impedance(2, hold_ticks=6, **short),
-        experiments.dmp_task(1, "tendon", **short),
+        experiments.variable_impedance(2, hold_ticks=6, **QUICK),
+        experiments.dmp_task(1, "tendon", **QUICK),
     ]
     for setup in setups:
         run.write_outputs(run.train(setup, backend="local"), root / "runs" / f"{setup.name}-s0")
     return root
+
+
+def test_a_run_is_reproducible_to_the_bit(quick: Path, tmp_path: Path) -> None:
+    """The page says a seeded run repeats to the bit on one machine: train the quick setup again."""
+    setup = experiments.variable_impedance(2, hold_ticks=6, **QUICK)
+    run.write_outputs(run.train(setup, backend="local"), tmp_path / "again")
+    first = json.loads((quick / "runs" / f"{setup.name}-s0" / "summary.json").read_text())
+    again = json.loads((tmp_path / "again" / "summary.json").read_text())
+    assert first["curve"] == again["curve"] and first["final_cost"] == again["final_cost"]
+    policy = f"{setup.name}.spol"
+    assert (quick / "runs" / f"{setup.name}-s0" / policy).read_bytes() == (
+        tmp_path / "again" / policy
+    ).read_bytes()
 
 
 def test_train_collect_and_page_end_to_end(quick: Path) -> None:

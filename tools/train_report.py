@@ -32,6 +32,7 @@ EXPERIMENTS = {1: "1: gains", 2: "2: gains + references", 3: "3: + spring"}
 TASKS = {1: "1: switch", 2: "2: knob, index", 3: "3: knob, terminal cost", 4: "4: knob, index + thumb"}
 SWITCH_TRAVEL_CM = 2.75  # the switch's full travel (seed 001: 2.75 cm; ours the same)
 TARGET_SHARE = 0.95
+LEARNED_SHARE = 0.02  # a task "learned" in a space: its mean kept cost at least 2 % under the initial
 TRACE_STEP = 2  # the figures' rollouts at 100 Hz
 # The runs whose first seed's rollouts are drawn (seed 000 Fig. 5; seed 001 Fig. 5-6 and task 1-2).
 FIGURE_RUNS = (
@@ -514,24 +515,40 @@ def _claim_knob(data: Data) -> list[list[str]]:
         for sp in ("tendon", "synergy")
     }
     if all(ratios[sp][t] for sp in ratios for t in TASKS):
-        better = [t for t in TASKS if _mean(ratios["synergy"][t]) < _mean(ratios["tendon"][t])]
+        # A task where neither space moved the mean cost by LEARNED_SHARE decides nothing between them.
+        learned = [t for t in TASKS if min(_mean(ratios[sp][t]) for sp in ratios) < 1.0 - LEARNED_SHARE]
+        better = [t for t in learned if _mean(ratios["synergy"][t]) < _mean(ratios["tendon"][t])]
+        idle = [t for t in TASKS if t not in learned]
+        ours = (
+            f"synergy space cut the mean cost more in {len(better)} of the {len(learned)} tasks where "
+            f"either space learned (tasks: {', '.join(map(str, better)) or 'none'})"
+        )
+        if idle:
+            ours += (
+                f"; on task{'s' if len(idle) > 1 else ''} {', '.join(map(str, idle))} neither space moved "
+                f"the cost by {pct(LEARNED_SHARE)}"
+            )
         rows.append(
             [
                 "Synergy space comparable to tendon space; it cut the cost more in 3 of 4 tasks",
                 "3 of 4",
-                f"synergy space cut the mean cost more in {len(better)} of 4 "
-                f"(tasks: {', '.join(map(str, better)) or 'none'})",
+                ours,
                 "yes"
                 if len(better) >= 3
-                else "no: the synergies limit what the controller can pull (seed 001 below)",
+                else "no: the synergies limit what the controller can pull (seed 001 below)"
+                + ("; the knob tasks, which neither space learned, cannot tell them apart" if idle else ""),
             ]
         )
+        knob = [r for t in (2, 3, 4) for r in data.get(f"pi2-dmp-task{t}-synergy-uniform")]
+        turned = max(r["best_rotation_deg"] for r in knob)
         rows.append(
             [
                 "A new knob strategy in synergy space (an adduction before contact)",
                 "qualitative",
-                "not examined",
-                "not tested here",
+                f"largest rotation of a kept synergy-space knob policy {turned:.1f}°",
+                "no: no synergy-space policy turns the knob, so there is no strategy to compare"
+                if turned < 1.0
+                else "not examined: the rollouts' postures before contact are not analysed here",
             ]
         )
     return rows
@@ -1060,7 +1077,7 @@ def realtime_section(data: Data) -> str:
                 moved = f"{last['travel_cm']:.2f} cm"
             else:
                 moved = f"{last['rotation_deg']:.1f}°" if "rotation_deg" in last else "—"
-            exc = last.get("max_excursion_mm")
+            exc, episode = last.get("max_excursion_mm"), last.get("episode_max_excursion_mm")
             rows.append(
                 [
                     name,
@@ -1068,18 +1085,38 @@ def realtime_section(data: Data) -> str:
                     f"{f['attempts']} ({f['machine_safe_attempts']} SAFE for the machine)",
                     cause,
                     str(last.get("running_ticks", "—")),
-                    f"{'—' if exc is None else f'{exc:.1f}'} / "
+                    f"{'—' if episode is None else f'{episode:.1f}'} "
+                    f"({'—' if exc is None else f'{exc:.1f}'}) / "
                     f"{row['lockstep_max_excursion_mm'][tag]:.1f} mm",
                     moved,
                 ]
             )
+    gaps = [
+        (
+            row[which]["last"]["episode_max_excursion_mm"] - row["lockstep_max_excursion_mm"][tag],
+            name,
+            which,
+            tag,
+        )
+        for name, row in rt.items()
+        for which, tag in (("policy", "best"), ("final_policy", "final"))
+        if row[which]["last"].get("episode_max_excursion_mm") is not None
+    ]
+    gap, gap_run, gap_tag = max(gaps) if gaps else (0.0, "", "")
+    holds = [
+        (row[which]["last"]["max_excursion_mm"] - row[which]["last"]["episode_max_excursion_mm"], name, tag)
+        for name, row in rt.items()
+        for which, tag in (("policy", "best"), ("final_policy", "final"))
+        if row[which]["last"].get("episode_max_excursion_mm") is not None
+    ]
+    hold, hold_run, hold_tag = max(holds) if holds else (0.0, "", "")
     head = [
         "run",
         "policy file",
         "real-time runs",
         "SAFE (cause), last run",
         "ticks RUNNING, last run",
-        "largest excursion, real time / lockstep",
+        "largest excursion, real time 2 s (with the hold) / lockstep",
         "travel or rotation in real time",
     ]
     return "\n\n".join(
@@ -1095,6 +1132,15 @@ def realtime_section(data: Data) -> str:
                 f"Machine (at each batch of replays): {'; '.join(data.realtime.get('machine', []))}.",
             ),
             table(head, rows),
+            para(
+                "The excursion columns: the largest over the policy's own 2 s in real time, over the whole",
+                "run with the hold in brackets (what the supervisor saw), and over its lockstep evaluations",
+                f"(2 s). Over the 2 s the largest real-time excess is {gap:.1f} mm"
+                + (f" ({gap_run}, {gap_tag} policy)" if gap_run else "")
+                + "; the hold that follows (the schedule's last row or the DMP's goal, held 0.8 s, which",
+                f"no lockstep evaluation runs) adds up to {hold:.1f} mm"
+                + (f" ({hold_run}, {hold_tag} policy)." if hold_run else "."),
+            ),
         ]
     )
 
