@@ -32,6 +32,7 @@ EXPERIMENTS = {1: "1: gains", 2: "2: gains + references", 3: "3: + spring"}
 TASKS = {1: "1: switch", 2: "2: knob, index", 3: "3: knob, terminal cost", 4: "4: knob, index + thumb"}
 SWITCH_TRAVEL_CM = 2.75  # the switch's full travel (seed 001: 2.75 cm; ours the same)
 TARGET_SHARE = 0.95
+PAPER_TRIALS = 100  # both seeds' budget: 100 trials of 10 rollouts
 LEARNED_SHARE = 0.02  # a task "learned" in a space: its mean kept cost at least 2 % under the initial
 TRACE_STEP = 2  # the figures' rollouts at 100 Hz
 # The runs whose first seed's rollouts are drawn (seed 000 Fig. 5; seed 001 Fig. 5-6 and task 1-2).
@@ -264,6 +265,14 @@ def span(values: list[float], fmt: str = "{:.2f}", unit: str = "") -> str:
     return lo + unit if lo == hi else f"{lo}–{hi}{unit}"
 
 
+def reduced(runs: list[dict[str, Any]]) -> str:
+    """ " (N trials, not the papers' 100)" where these runs ran a reduced budget; "" at the papers'."""
+    trials = sorted({r["trials"] for r in runs})
+    if trials == [PAPER_TRIALS]:
+        return ""
+    return f" ({'/'.join(map(str, trials))} trials, not the papers' {PAPER_TRIALS}: reduced for time)"
+
+
 def pct(x: float) -> str:
     return f"{100.0 * x:.0f} %"
 
@@ -488,7 +497,9 @@ def _claim_knob(data: Data) -> list[list[str]]:
                 before = of(runs, lambda r: r["initial_rotation_deg"])
                 after = of(runs, lambda r: r["best_rotation_deg"])
                 learned += after
-                cells.append(f"{sp}: {stat(before, '{:.1f}', '°')} to {stat(after, '{:.1f}', '°')}")
+                cells.append(
+                    f"{sp}: {stat(before, '{:.1f}', '°')} to {stat(after, '{:.1f}', '°')}{reduced(runs)}"
+                )
         if cells:
             emu = data.emulator
             holds = "yes, of the same order"
@@ -590,9 +601,19 @@ def what_was_run(data: Data) -> str:
     runs = data.all_runs()
     if not runs:
         return ""
+    full = [r for r in runs if r["trials"] == PAPER_TRIALS]
+    short = sorted({r["key"] for r in runs if r["trials"] != PAPER_TRIALS})
     hyper = runs[0]["provenance"]["hyperparameters"]
     per_setup = sorted({len(v) for v in data.runs.values()})
     loads = [max(r["load_avg"]) for r in runs]
+    budget = f"{len(full)} runs at the papers' budget"
+    if short:
+        cut = [r for r in runs if r["trials"] != PAPER_TRIALS]
+        budget += (
+            f" and {len(cut)} at a reduced one, {span(of(cut, lambda r: r['trials']), '{:.0f}')} trials "
+            f"({', '.join(short)}: the papers' budget did not fit the time this page had on the shared "
+            "machine; their rows say so)"
+        )
     commands = "\n".join(
         [
             "```",
@@ -621,13 +642,15 @@ def what_was_run(data: Data) -> str:
         [
             "## What was run",
             para(
-                f"{len(runs)} runs at the papers' budget: {hyper['trials']} trials of {hyper['rollouts']}",
-                f"exploring rollouts, {hyper['eval_rollouts']} noise-free rollouts before every",
-                f"{_ordinal(hyper['eval_every'])} trial and after the last",
-                f"({span(of(runs, lambda r: r['rollouts']), '{:.0f}')} rollouts a run), seeds",
+                f"{budget}. The papers' budget is {PAPER_TRIALS} trials of {hyper['rollouts']}",
+                f"exploring rollouts; each run also evaluates {hyper['eval_rollouts']} noise-free rollouts",
+                f"before every {_ordinal(hyper['eval_every'])} trial and after the last",
+                f"({span(of(full or runs, lambda r: r['rollouts']), '{:.0f}')} rollouts a run at the papers'",
+                "budget), seeds",
                 f"{span(of(runs, lambda r: r['seed']), '{:.0f}')} "
                 f"({span(per_setup, '{:.0f}')} per setup), each",
-                "run in one process, two runs at a time:",
+                "run in one process, two runs at a time (the exact commands and code of each run are in",
+                "`docs/data/pi2/README.md`; a reduced run adds `--trials N`):",
             ),
             commands,
             para(
@@ -881,6 +904,7 @@ def _dmp_row(r: dict[str, Any]) -> list[str]:
         r["notes"]["space"],
         r["provenance"]["hyperparameters"]["time_weighting"],
         str(r["seed"]),
+        str(r["trials"]),
         h(r[f"initial_{key}"]),
         h(at_trial(r, 9)),
         str(r["best_trial"]),
@@ -909,6 +933,7 @@ def seed001(data: Data) -> str:
         "space",
         "time average",
         "seed",
+        "trials",
         "initial",
         "at trial 9",
         "best trial",
