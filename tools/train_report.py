@@ -577,7 +577,16 @@ def _claim_realtime(data: Data) -> list[list[str]]:
         f"{clean} of {len(files)} policy files ran clean in real time; {len(policy_safe)} went SAFE for "
         f"the policy's reason; {len(machine)} only for the machine's, in every one of their runs"
     )
-    holds = "yes" if not policy_safe else f"no: {len(policy_safe)} of {len(files)}"
+    if policy_safe:
+        holds = f"no: {len(policy_safe)} of {len(files)}"
+    elif machine:
+        holds = (
+            f"not shown for {len(machine)} of {len(files)}: each of their real-time runs went SAFE for the "
+            "loaded machine (deadline misses, a stale encoder) before the policy's 2 s were over; none for "
+            "the policy's reason"
+        )
+    else:
+        holds = "yes"
     return [["Target: no learned policy trips SAFE in a real-time replay", "—", ours, holds]]
 
 
@@ -1120,7 +1129,6 @@ def realtime_section(data: Data) -> str:
         (
             row[which]["last"]["episode_max_excursion_mm"] - row["lockstep_max_excursion_mm"][tag],
             name,
-            which,
             tag,
         )
         for name, row in rt.items()
