@@ -1017,7 +1017,7 @@ def seed001_prose(data: Data) -> list[str]:
                 cells.append(
                     f"{sp} space {span(of(runs, lambda r: r['best_rotation_deg']), '{:.1f}', '°')} "
                     "(cost ratios"
-                    f" {span(of(runs, lambda r: r['best_cost_normalised']), '{:.3f}')})"
+                    f" {span(of(runs, lambda r: r['best_cost_normalised']), '{:.3f}')}){reduced(runs)}"
                 )
         if cells:
             out.append(bullet(f"**Task {task}.**", "; ".join(cells) + "." + _explored(data, task)))
@@ -1182,14 +1182,16 @@ def cost_section(data: Data) -> str:
     runs = data.all_runs()
     if not runs:
         return ""
-    switch = [r["cpu_s"] for r in runs if headline(r) == "travel_cm"]
-    knob = [r["cpu_s"] for r in runs if headline(r) != "travel_cm"]
+    full = [r for r in runs if r["trials"] == PAPER_TRIALS] or runs
+    switch = [r["cpu_s"] for r in full if headline(r) == "travel_cm"]
+    knob = [r["cpu_s"] for r in full if headline(r) != "travel_cm"]
     return "\n\n".join(
         [
             "## What a run costs",
             para(
-                f"CPU seconds a run (one process): switch runs {span(switch, '{:.0f}')}, knob runs on the",
-                f"14-tendon hand {span(knob, '{:.0f}')}, on the loaded machine. The backends benchmark",
+                "CPU seconds a run at the papers' budget (one process): switch runs",
+                f"{span(switch, '{:.0f}')}, knob runs on the 14-tendon hand {span(knob, '{:.0f}')}, on the",
+                "loaded machine. The backends benchmark",
                 "(`python -m bench.pi2_backends`) and the synergy controller's loop figures",
                 "(`python -m bench.pi2_synergy_loop`) are in bench/RESULTS.md.",
             ),
