@@ -539,15 +539,25 @@ def _claim_knob(data: Data) -> list[list[str]]:
                 f"; on task{'s' if len(idle) > 1 else ''} {', '.join(map(str, idle))} neither space moved "
                 f"the cost by {pct(LEARNED_SHARE)}"
             )
+        means = "; ".join(
+            f"task {t}: synergy {_mean(ratios['synergy'][t]):.3f}, tendon {_mean(ratios['tendon'][t]):.3f}"
+            for t in learned
+        )
+        if len(learned) < 3:
+            verdict = (
+                f"cannot be decided on {len(idle)} of 4 tasks, which neither space learned; where one did, "
+                f"the mean kept cost ratios are {means or 'none'}"
+            )
+        elif len(better) >= 3:
+            verdict = "yes"
+        else:
+            verdict = f"no: {means}; the synergies limit what the controller can pull (seed 001 below)"
         rows.append(
             [
                 "Synergy space comparable to tendon space; it cut the cost more in 3 of 4 tasks",
                 "3 of 4",
                 ours,
-                "yes"
-                if len(better) >= 3
-                else "no: the synergies limit what the controller can pull (seed 001 below)"
-                + ("; the knob tasks, which neither space learned, cannot tell them apart" if idle else ""),
+                verdict,
             ]
         )
         knob = [r for t in (2, 3, 4) for r in data.get(f"pi2-dmp-task{t}-synergy-uniform")]
@@ -1160,7 +1170,7 @@ def realtime_section(data: Data) -> str:
                 "in its own process behind SLCAN ptys, as a bench would, for its 2 s and a hold. A SAFE for",
                 "the machine's reason (deadline misses or a stale "
                 "encoder on the loaded machine) says nothing",
-                "about the policy and is retried, up to 4 runs; "
+                "about the policy and is retried (up to 4 or 6 runs, per batch: docs/data/pi2/README.md); "
                 "a SAFE for the policy's (an excursion) counts.",
                 f"Machine (at each batch of replays): {'; '.join(data.realtime.get('machine', []))}.",
             ),
