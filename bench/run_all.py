@@ -2,8 +2,8 @@
 
 With `--quick` each runs for seconds (a check that every bench works on today's code, its figures
 indicative only); without, with its defaults (the figures bench/RESULTS.md quotes; well over an
-hour on 2 cores). `pi2_learned` replays a training run's policy: run_all trains a short PI² run into
-a temporary folder first, or replays the folders given with `--pi2-run`.
+hour on 2 cores). `pi2_learned` and `pi2_realtime` replay a training run's policies: run_all trains
+a short PI² run into a temporary folder first, or replays the folders given with `--pi2-run`.
     .venv/bin/python bench/run_all.py [--quick] [--only NAME ...] [--pi2-run DIR ...]
 (or: make bench, make bench-quick)
 """
@@ -39,6 +39,7 @@ BENCHES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "dynamixel_bus_time": ((), ("--ticks", "500", "--repeats", "2")),
     "pi2_backends": ((), ("--trials", "2", "--backends", "local,process")),
     "pi2_learned": ((TRAINED,), (TRAINED,)),
+    "pi2_realtime": ((TRAINED,), (TRAINED, "--attempts", "2")),
     "pi2_synergy_loop": ((), ("--seconds", "2")),
     "ppo_vs_sb3": ((), ("--iterations", "2")),
     "fes_policies_backends": ((), ("--samples", "200", "--iterations", "2", "--backends", "local,process")),

@@ -180,8 +180,8 @@ def add_train_parser(sub: Any) -> None:
         "--time-weighting",
         choices=("uniform", "remaining"),
         default="uniform",
-        help="PI²'s time average: seed 001 Table 1's plain mean (default), or by remaining horizon and "
-        "kernel activation (the PI² JMLR paper)",
+        help="PI²'s time average: uniform, seed 001 Table 1's plain mean; or remaining, by remaining "
+        "horizon and kernel activation (the PI² JMLR paper)",
     )
     d.add_argument(
         "--rls-damping",
