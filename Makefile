@@ -40,6 +40,7 @@ mutation: $(STAMP)
 
 docs: $(STAMP)
 	$(BIN)/spinal config reference --out docs/config.md
+	$(BIN)/python -m spinal.tools.lifecycle_doc docs/architecture.md
 
 clean:
 	rm -rf $(VENV) out build/mutation .pytest_cache .ruff_cache

@@ -33,6 +33,15 @@ def test_the_committed_page_is_what_its_json_gives() -> None:
             assert f"pi2-dmp-task{task}-{space}-uniform" in data.runs
 
 
+def test_spinal_report_papers_writes_the_committed_page(tmp_path: Path) -> None:
+    from spinal.tools import papers
+
+    written = papers.regenerate(["pi2"], ROOT / "docs" / "data", tmp_path)
+    assert written[0] == tmp_path / "results-pi2.md"
+    assert written[0].read_text() == PAGE.read_text()
+    assert all(p.parent == tmp_path / "img" and p.suffix == ".png" for p in written[1:])
+
+
 def test_the_committed_json_is_small() -> None:
     sizes = [p.stat().st_size for p in DATA.rglob("*.json")]
     assert sum(sizes) < 2_000_000 and max(sizes) < 100_000

@@ -254,7 +254,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if len(summary["rigs"]) > 1:
                 out = out.with_name(f"{out.stem}.{name}{out.suffix}")
             try:
-                plot_run(Path(path), out)
+                plot_run(Path(path), out, summary["rigs"][name].get("activations"))
             except OSError as exc:  # a full disk: said in the summary, like the records it could not hold
                 summary["write_failures"].append(
                     {"record": "plot", "file": str(out), "error": exc.strerror or str(exc)}
@@ -752,6 +752,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_fes_train_parser(sub)
     add_tune_parser(sub)
     add_evaluate_parser(sub)
+    from spinal.tools.papers import add_report_parser
+
+    add_report_parser(sub)
 
     plot = sub.add_parser("plot", help="plot a telemetry log (the finger's as Fig. 5 of its paper)")
     plot.add_argument("telemetry", help="a .tlm file written by `spinal run --telemetry`")

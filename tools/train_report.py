@@ -152,9 +152,9 @@ def emulator_facts() -> dict[str, Any]:
         PLAYBACK_GAIN_MA_PER_MM,
         SPRING_N_PER_M,
         SYNERGY_LOOKAHEAD,
-        Identification,
     )
     from spinal.tools.train.finger_rollout import EXCURSION_MARGIN_M
+    from spinal.tools.train.identification import Identification
 
     hand = HandPlant()
     m = hand.model

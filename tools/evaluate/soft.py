@@ -35,8 +35,8 @@ from spinal.device_sim.episode import run_episode
 from spinal.device_sim.rigs.soft_arm.plant import SPREAD, Build
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_memory import Memory
+from spinal.tools.learn.backends import Backend
 from spinal.tools.train import sarsa
-from spinal.tools.train.backends import Backend
 
 MAIN, PAIR = "main", "pair"
 BOTH, POSITION = "position+stiffness", "position only"

@@ -20,6 +20,7 @@ import numpy as np
 from spinal.policies import dmp, schedule, synergy
 from spinal.tools.train import pi2, pi2_dmp
 from spinal.tools.train.finger_rollout import KNOB, KNOB_TERMINAL, SWITCH, RigTask
+from spinal.tools.train.identification import IDENTIFICATION, Identification
 from spinal.tools.train.names import FINGER_CONFIG, HAND_CONFIG, SYNERGY_RLS_DAMPING, TASK_NAMES
 
 PLAYBACK_GAIN_MA_PER_MM = 180.0  # the demonstration played back at one gain (the papers' initial policy)
@@ -120,26 +121,11 @@ def tendon_template(demo: np.ndarray, dt: float) -> dmp.DmpPayload:
     return dmp.DmpPayload(dmp.fit(demo, dt), pid)
 
 
-@dataclass(frozen=True)
-class Identification:
-    """How the synergy Jacobian's data are taken (Eq. 13): random activations held for `hold` ticks,
-    uniform up to `max_activation` (the 1800 mA cap over the 250 mA bias at a synergy's peak tendon: the
-    range the learned policies command), over `episodes` episodes from the task's start, in contact;
-    activations drop while a tendon is `guard_margin_m` or less from the supervisor's window."""
-
-    ticks: int = 600
-    episodes: int = 3
-    hold: int = 10
-    max_activation: float = 1550.0
-    guard_margin_m: float = 0.008
-    seed: int = 0
-
-
 def synergy_template(
     demo: np.ndarray,
     dt: float,
     rig_task: RigTask,
-    ident: Identification = Identification(),
+    ident: Identification = IDENTIFICATION,
     rls_damping: float = SYNERGY_RLS_DAMPING,
     rls_horizon: int = SYNERGY_RLS_HORIZON,
     lookahead: int = SYNERGY_LOOKAHEAD,
@@ -195,7 +181,7 @@ def dmp_task(
     hand_config: Path = HAND_CONFIG,
     rls_damping: float = SYNERGY_RLS_DAMPING,
     subsample: int = 1,
-    ident: Identification = Identification(),
+    ident: Identification = IDENTIFICATION,
     **learner: Any,
 ) -> Setup:
     """Seed 001 task 1–4 in tendon or synergy space (`subsample` as for `variable_impedance`)."""

@@ -15,7 +15,6 @@ displacement over its lookahead k, with x = S(L − L̄), against the mean activ
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,10 +23,7 @@ from spinal.firmware_host.supervisor import RUNNING
 from spinal.policies import synergy
 from spinal.policies.contract import Contract
 from spinal.tools.train.finger_rollout import RigTask, running_window, task_config, training_window
-
-if TYPE_CHECKING:
-    from spinal.tools.train.experiments import Identification
-
+from spinal.tools.train.identification import Identification
 
 LOOK_AHEAD = 5
 

@@ -56,7 +56,7 @@ def _pad_targets(plant: HandPlant, t_s: np.ndarray, thumb: bool) -> tuple[np.nda
     press = min_jerk((t_s - REST_S) / PRESS_S)[:, None]
     sweep = min_jerk((t_s - REST_S - PRESS_S) / SWEEP_S)[:, None]
     index = np.repeat(index0[None], len(t_s), axis=0)
-    index[:, 2] += (press[:, 0] * (top + r_index - PRESS_M - index0[2]))
+    index[:, 2] += press[:, 0] * (top + r_index - PRESS_M - index0[2])
     # The index pad runs back along x at a fixed offset from the shaft: it stops where its bearing from
     # the shaft has turned DEMO_TURN_DEG.
     offset = index0[:2] - knob[:2]
