@@ -47,8 +47,18 @@ def _soft(data: Path, doc: Path, img: Path) -> list[Path]:
     return [soft_page.write_page(records, doc), *soft_page.write_figures(records, img)]
 
 
+def _pi2(data: Path, doc: Path, img: Path) -> list[Path]:
+    from spinal.tools import train_report
+
+    records = train_report.Data.load(data)
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text(train_report.page(records))
+    return [doc, *train_report.figures(records, img)]
+
+
 PAPERS = (
     Paper("fes", "fes", "results-fes.md", _fes),
+    Paper("pi2", "pi2", "results-pi2.md", _pi2),
     Paper("soft", "soft", "results-soft.md", _soft),
 )
 
