@@ -28,7 +28,7 @@ import torch
 
 from bench.common import emit, machine
 from spinal.tools.evaluate import fes_metrics
-from spinal.tools.rigs.fes_elbow.envs import FesTask, SurrogateEnv, SurrogateVecEnv
+from spinal.tools.fes.envs import FesTask, SurrogateEnv, SurrogateVecEnv
 from spinal.tools.sysid.surrogate import Surrogate, SurrogateConfig, train_surrogate, transitions
 from spinal.tools.train.ppo import PPOConfig, train
 from tests.fes_synthetic import Subject, SyntheticElbow, acquire

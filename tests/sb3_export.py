@@ -13,7 +13,7 @@ from fes_synthetic import small_surrogate
 from stable_baselines3 import PPO
 
 from spinal.tools.export.onnx_export import fes_discrete_policy
-from spinal.tools.rigs.fes_elbow.envs import FesTask, SurrogateEnv
+from spinal.tools.fes.envs import FesTask, SurrogateEnv
 
 
 class Normalised(gymnasium.ObservationWrapper):

@@ -10,7 +10,7 @@ import pytest
 from fes_synthetic import small_surrogate
 from gymnasium.utils.env_checker import check_env
 
-from spinal.tools.rigs.fes_elbow.envs import FesTask, SurrogateEnv, SurrogateVecEnv
+from spinal.tools.fes.envs import FesTask, SurrogateEnv, SurrogateVecEnv
 from spinal.tools.sysid.surrogate import extended_state, open_loop, transitions, update_history
 
 

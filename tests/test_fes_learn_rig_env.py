@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
+from spinal.tools.fes.rig_env import FesRigEnv, FesRigVecEnv
 from spinal.tools.fes.tasks import base_config, task_by_name, task_config
-from spinal.tools.rigs.fes_elbow.rig_env import FesRigEnv, FesRigVecEnv
 from spinal.tools.train.ppo import PPOConfig, train
 
 

@@ -16,8 +16,8 @@ from stable_baselines3 import PPO
 from spinal.device_sim.episode import run_episode
 from spinal.firmware_host.supervisor import SafetyState
 from spinal.tools.cli import main
+from spinal.tools.fes.envs import FesTask
 from spinal.tools.fes.tasks import base_config, task_by_name, task_config
-from spinal.tools.rigs.fes_elbow.envs import FesTask
 
 ROOT = Path(__file__).resolve().parents[1]
 CURRENT = {"biceps": 8.0, "triceps": 9.0}

@@ -7,7 +7,7 @@ import pytest
 import torch
 from fes_synthetic import small_surrogate
 
-from spinal.tools.rigs.fes_elbow.envs import FesTask, SurrogateVecEnv
+from spinal.tools.fes.envs import FesTask, SurrogateVecEnv
 from spinal.tools.train.ppo import PPOConfig, train
 
 SHORT = PPOConfig(iterations=12, episodes_per_batch=32, learning_rate=3e-3, epochs=4, minibatches=2)

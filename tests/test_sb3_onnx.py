@@ -9,7 +9,7 @@ from sb3_export import train_and_export
 from spinal.policies.bundle import unpack_bundle
 from spinal.policies.kinds import build_policy
 from spinal.policies.onnx_policy import OnnxPolicy
-from spinal.tools.rigs.fes_elbow.envs import FesTask
+from spinal.tools.fes.envs import FesTask
 
 
 def test_sb3_policy_runs_through_our_executor() -> None:

@@ -19,9 +19,9 @@ from typing import Any
 
 from spinal.tools.export.onnx_export import ppo_policy_file
 from spinal.tools.fes.acquire import OBSERVATION_DELAY
+from spinal.tools.fes.envs import FesTask, SurrogateVecEnv
 from spinal.tools.fes.tasks import Task, task_by_name
 from spinal.tools.learn.backends import make_backend
-from spinal.tools.rigs.fes_elbow.envs import FesTask, SurrogateVecEnv
 from spinal.tools.sysid.surrogate import Surrogate
 from spinal.tools.train.ppo import PPOConfig, train
 

@@ -35,7 +35,7 @@ from spinal.policies.bundle import Manifest, pack_bundle
 from spinal.policies.contract import Contract
 from spinal.policies.fes_signals import ACTIONS, CHANNELS, OBSERVATIONS, RATE_HZ, RIG, channel_signals
 from spinal.policies.pulse_train import KIND, PulseTrainPayload, encode_payload
-from spinal.tools.rigs.fes_elbow.envs import DT
+from spinal.tools.fes.envs import DT
 from spinal.tools.sysid.surrogate import STATE_HIGH, STATE_LOW
 
 _END = None  # what the worker puts on the observation queue when the daemon's run is over
