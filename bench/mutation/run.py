@@ -57,7 +57,9 @@ def stage(module: Module) -> Path:
     where = STAGE / module.name
     shutil.rmtree(where, ignore_errors=True)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis")
-    shutil.copytree(ROOT / "spinal", where / "spinal", ignore=ignore)
+    # spinal/ links each layer folder (spinal/rt -> ../rt): the layers are copied as folders below.
+    top = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis", *LAYERS)
+    shutil.copytree(ROOT / "spinal", where / "spinal", ignore=top)
     for layer in LAYERS:
         shutil.copytree(ROOT / layer, where / "spinal" / layer, ignore=ignore)
     for name in COPIED:
