@@ -1,0 +1,683 @@
+"""The control channel's wire, to the byte and the word: the token file, frame encoding and its caps at
+their edges, the bounded decoder's every limit, the daemon link's framing, addresses, the stop datagram,
+and the client's handling of replies. These are the mutants of firmware_host/control/ the rest of the
+suite let through (`make mutation MODULES="control_wire control_server control_service"`)."""
+
+from __future__ import annotations
+
+import socket
+import struct
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar
+
+import msgpack
+import pytest
+
+from spinal.firmware_host.control.bounded import DecodeLimits, DecodeRefused, bounded_unpackb
+from spinal.firmware_host.control.link import LINK_MAX_BYTES, Link, LinkClosed
+from spinal.firmware_host.control.protocol import (
+    DEFAULT_PORT,
+    MAX_DATAGRAM_BYTES,
+    MAX_FRAME_BYTES,
+    REPLY_LIMITS,
+    REQUEST_LIMITS,
+    Address,
+    ControlClient,
+    ProtocolError,
+    RequestFailed,
+    ServerRefused,
+    decode_body,
+    encode_frame,
+    encode_message,
+    frame_length,
+    read_frame,
+    read_token,
+    send_stop_datagram,
+    stop_datagram_target,
+)
+
+# --- the token file ------------------------------------------------------------------------------
+
+
+def test_the_token_is_the_first_line_trimmed(tmp_path: Path) -> None:
+    f = tmp_path / "token"
+    f.write_text("  s3cret \t\nsecond line\n")
+    assert read_token(f) == "s3cret"
+    f.write_text("only")
+    assert read_token(f) == "only"
+
+
+@pytest.mark.parametrize("text", ["", "\n", "   \nnext"])
+def test_a_token_file_without_a_token_is_refused(tmp_path: Path, text: str) -> None:
+    f = tmp_path / "token"
+    f.write_text(text)
+    with pytest.raises(ValueError) as err:
+        read_token(f)
+    assert str(err.value) == f"token file {f} has no token on its first line"
+
+
+def test_a_token_directory_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError) as err:
+        read_token(tmp_path)
+    assert str(err.value) == (
+        f"token file {tmp_path} is a directory; it must be a file whose first line is the token"
+    )
+
+
+# --- frames --------------------------------------------------------------------------------------
+
+
+def test_a_message_is_msgpack_with_bin_type_up_to_its_limit() -> None:
+    msg = {"op": "x", "data": b"\x00\x01"}
+    body = encode_message(msg, 100)
+    assert type(body) is bytes and body == msgpack.packb(msg, use_bin_type=True)
+    assert encode_message(msg, len(body)) == body, "exactly at the limit is allowed"
+    with pytest.raises(ProtocolError) as err:
+        encode_message(msg, len(body) - 1)
+    assert str(err.value) == f"frame of {len(body)} bytes exceeds {len(body) - 1}"
+
+
+def test_a_frame_is_a_big_endian_length_then_the_body() -> None:
+    msg = {"op": "status", "id": 1}
+    body = msgpack.packb(msg, use_bin_type=True)
+    assert encode_frame(msg) == struct.pack(">I", len(body)) + body
+    with pytest.raises(ProtocolError, match="exceeds 3"):
+        encode_frame(msg, 3)
+    big = {"data": b"x" * (MAX_FRAME_BYTES - 16)}
+    assert len(encode_frame(big)) <= MAX_FRAME_BYTES + 4
+    with pytest.raises(ProtocolError):
+        encode_frame({"data": b"x" * MAX_FRAME_BYTES})
+    assert frame_length(b"\x01\x02\x03\x04") == 0x01020304
+    assert type(frame_length(b"\x00\x00\x00\x05")) is int
+
+
+def test_a_body_must_be_a_bounded_map() -> None:
+    assert decode_body(msgpack.packb({"a": "b"})) == {"a": "b"}
+    with pytest.raises(ProtocolError) as err:
+        decode_body(msgpack.packb([1, 2]))
+    assert str(err.value) == "frame is not a msgpack map"
+    with pytest.raises(ProtocolError) as err:
+        decode_body(msgpack.packb({"a": {"b": 1}}))  # a request holds one container
+    assert str(err.value) == "frame is not a bounded msgpack map: more than 1 maps and arrays"
+    assert err.value.__cause__ is None
+    # The default limits are the request's; replies may nest.
+    assert decode_body(msgpack.packb({"a": {"b": 1}}), REPLY_LIMITS) == {"a": {"b": 1}}
+
+
+def pair() -> tuple[socket.socket, socket.socket]:
+    a, b = socket.socketpair()
+    a.settimeout(10.0)
+    b.settimeout(10.0)
+    return a, b
+
+
+def test_read_frame_reads_across_short_sends_and_refuses_an_oversize_header() -> None:
+    a, b = pair()
+    with a, b:
+        data = encode_frame({"id": 3, "ok": True, "nest": {"x": [1, 2]}})
+        sender = threading.Thread(target=lambda: [b.sendall(data[i : i + 3]) for i in range(0, len(data), 3)])
+        sender.start()
+        assert read_frame(a) == {"id": 3, "ok": True, "nest": {"x": [1, 2]}}
+        sender.join()
+        b.sendall(struct.pack(">I", MAX_FRAME_BYTES + 1))
+        with pytest.raises(ProtocolError) as err:
+            read_frame(a)
+        assert str(err.value) == f"announced frame of {MAX_FRAME_BYTES + 1} bytes exceeds {MAX_FRAME_BYTES}"
+
+
+def test_read_frame_at_the_cap_is_read() -> None:
+    a, b = pair()
+    with a, b:
+        empty = len(msgpack.packb({"data": b""}, use_bin_type=True))
+        n = MAX_FRAME_BYTES - empty - 3  # a bin of 64 KiB or more has a 3-byte longer header
+        body = msgpack.packb({"data": b"y" * n}, use_bin_type=True)
+        assert len(body) == MAX_FRAME_BYTES
+        sender = threading.Thread(target=b.sendall, args=(struct.pack(">I", len(body)) + body,))
+        sender.start()
+        assert read_frame(a) == {"data": b"y" * n}
+        sender.join()
+
+
+def test_a_closed_connection_says_whether_it_was_mid_frame() -> None:
+    a, b = pair()
+    with a:
+        b.sendall(b"\x00\x00")
+        b.close()
+        with pytest.raises(ProtocolError) as err:
+            read_frame(a)
+        assert str(err.value) == "connection closed mid-frame"
+    a, b = pair()
+    with a:
+        b.close()
+        with pytest.raises(ProtocolError) as err:
+            read_frame(a)
+        assert str(err.value) == "connection closed"
+
+
+# --- the bounded decoder -------------------------------------------------------------------------
+
+
+def test_the_decoder_counts_every_map_and_array_up_to_its_limit() -> None:
+    limits = DecodeLimits(max_bin_len=10, max_containers=3)
+    assert bounded_unpackb(msgpack.packb({"a": [1], "b": {}}), limits) == {"a": [1], "b": {}}
+    with pytest.raises(DecodeRefused) as err:
+        bounded_unpackb(msgpack.packb({"a": [1], "b": {}, "c": []}), limits)
+    assert str(err.value) == "more than 3 maps and arrays"
+    assert err.value.__cause__ is None
+
+
+@pytest.mark.parametrize(
+    ("value", "limits", "ok"),
+    [
+        (b"x" * 10, DecodeLimits(max_bin_len=10), True),
+        (b"x" * 11, DecodeLimits(max_bin_len=10), False),
+        ("s" * 8, DecodeLimits(max_bin_len=0, max_str_len=8), True),
+        ("s" * 9, DecodeLimits(max_bin_len=0, max_str_len=8), False),
+        (list(range(4)), DecodeLimits(max_bin_len=0, max_array_len=4), True),
+        (list(range(5)), DecodeLimits(max_bin_len=0, max_array_len=4), False),
+        ({str(i): i for i in range(3)}, DecodeLimits(max_bin_len=0, max_map_len=3), True),
+        ({str(i): i for i in range(4)}, DecodeLimits(max_bin_len=0, max_map_len=3), False),
+    ],
+)
+def test_each_length_limit_holds_at_its_edge(value: Any, limits: DecodeLimits, ok: bool) -> None:
+    data = msgpack.packb(value, use_bin_type=True)
+    if ok:
+        assert bounded_unpackb(data, limits) == value
+    else:
+        with pytest.raises(DecodeRefused, match="ValueError"):
+            bounded_unpackb(data, limits)
+
+
+def test_the_decoders_defaults_and_what_it_refuses_outright() -> None:
+    d = DecodeLimits(max_bin_len=5)
+    assert (d.max_str_len, d.max_array_len, d.max_map_len, d.max_containers) == (4096, 16, 16, 8)
+    limits = DecodeLimits(max_bin_len=100, max_containers=100)
+    assert bounded_unpackb(msgpack.packb({"k": "v"}), limits) == {"k": "v"}, "strings as str, not bytes"
+    with pytest.raises(DecodeRefused):
+        bounded_unpackb(msgpack.packb({1: "int key"}), limits)
+    with pytest.raises(DecodeRefused):
+        bounded_unpackb(msgpack.packb(msgpack.ExtType(1, b"a")), limits)
+    with pytest.raises(DecodeRefused) as err:
+        bounded_unpackb(b"\xc1", limits)
+    assert str(err.value).startswith(("FormatError: ", "ValueError: ", "ExtraData: ", "StackError: "))
+    with pytest.raises(DecodeRefused) as err:
+        bounded_unpackb(msgpack.packb(1) + b"\x01", limits)
+    assert str(err.value).startswith("ExtraData: ")
+
+
+# --- the daemon link -----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def link() -> Iterator[tuple[Link, socket.socket]]:
+    a, b = pair()
+    with a, b:
+        yield Link(a), b
+
+
+def test_a_link_message_is_framed_like_a_frame(link: tuple[Link, socket.socket]) -> None:
+    ours, theirs = link
+    assert ours.fileno() == ours._sock.fileno()
+    assert not ours.poll()
+    ours.send({"op": "x", "n": [1, 2], "b": b"\x00\xff"})
+    sent = msgpack.packb({"op": "x", "n": [1, 2], "b": b"\x00\xff"}, use_bin_type=True)
+    assert theirs.recv(100) == struct.pack(">I", len(sent)) + sent, "bytes go as bin, not str"
+    body = msgpack.packb({"op": "x", "n": [1, 2]}, use_bin_type=True)
+    theirs.sendall(struct.pack(">I", len(body)))
+    theirs.sendall(body[:2])
+    assert ours.poll(5.0)
+    threading.Timer(0.05, theirs.sendall, args=(body[2:],)).start()
+    assert ours.recv() == {"op": "x", "n": [1, 2]}
+
+
+def test_a_link_message_at_the_cap_goes_and_one_byte_more_does_not(link: tuple[Link, socket.socket]) -> None:
+    ours, theirs = link
+    empty = len(msgpack.packb({"b": b""}, use_bin_type=True))
+    fits = {"b": b"z" * (LINK_MAX_BYTES - empty - 1)}  # a bin over 255 bytes has a 1-byte longer header
+    assert len(msgpack.packb(fits, use_bin_type=True)) == LINK_MAX_BYTES
+    got: list[dict[str, Any]] = []
+    reader = threading.Thread(target=lambda: got.append(Link(theirs).recv()))
+    reader.start()
+    ours.send(fits)
+    reader.join(30.0)
+    assert got == [fits], "a message of exactly LINK_MAX_BYTES is sent and received"
+    over = {"b": b"z" * (LINK_MAX_BYTES - empty)}
+    with pytest.raises(ValueError) as err:
+        ours.send(over)
+    assert str(err.value) == f"link message of {LINK_MAX_BYTES + 1} bytes exceeds {LINK_MAX_BYTES}"
+
+
+def test_a_link_refuses_what_it_does_not_carry(link: tuple[Link, socket.socket]) -> None:
+    ours, theirs = link
+    theirs.sendall(struct.pack(">I", LINK_MAX_BYTES + 1))
+    with pytest.raises(LinkClosed) as err:
+        ours.recv()
+    assert str(err.value) == f"link message of {LINK_MAX_BYTES + 1} bytes refused (at most {LINK_MAX_BYTES})"
+    body = msgpack.packb([1])
+    theirs.sendall(struct.pack(">I", len(body)) + body)
+    with pytest.raises(LinkClosed) as err:
+        ours.recv()
+    assert str(err.value) == "link message is not a map"
+    body = b"\xc1"
+    theirs.sendall(struct.pack(">I", len(body)) + body)
+    with pytest.raises(LinkClosed) as err:
+        ours.recv()
+    assert str(err.value).startswith("link message refused: ")
+    assert err.value.__cause__ is None
+
+
+def test_a_link_message_may_carry_a_status_snapshot_but_not_a_bomb(link: tuple[Link, socket.socket]) -> None:
+    ours, theirs = link
+    nested = {"rigs": [{"k": list(range(300))} for _ in range(3)], "s": "t" * 10_000}
+    body = msgpack.packb(nested, use_bin_type=True)
+    theirs.sendall(struct.pack(">I", len(body)) + body)
+    assert ours.recv() == nested
+    bomb = msgpack.packb({"x": [[] for _ in range(1024)]})
+    theirs.sendall(struct.pack(">I", len(bomb)) + bomb)
+    with pytest.raises(LinkClosed, match="more than 1024 maps and arrays"):
+        ours.recv()
+
+
+def test_a_closed_link_says_so(link: tuple[Link, socket.socket]) -> None:
+    ours, theirs = link
+    theirs.sendall(b"\x00\x00\x00\x05ab")
+    theirs.close()
+    with pytest.raises(LinkClosed) as err:
+        ours.recv()
+    assert str(err.value) == "link closed by the other process"
+    ours.shutdown()
+    ours.shutdown()  # a second shutdown of a dead link is no error
+    with pytest.raises(LinkClosed) as err:
+        ours.send({"a": 1})
+    assert str(err.value).startswith("link closed: ")
+    ours.close()
+    ours.shutdown()  # of a closed socket: no error either
+    assert ours.poll(), "a closed link polls readable: the next recv says so"
+    with pytest.raises(LinkClosed) as err:
+        ours.recv()
+    assert str(err.value).startswith("link closed: ")
+
+
+def test_a_link_polls_without_waiting_by_default(link: tuple[Link, socket.socket]) -> None:
+    import time
+
+    ours, _ = link
+    took = []
+    for _ in range(3):  # a loaded machine may hold one call up; a default wait of a second holds all
+        t0 = time.monotonic()
+        assert not ours.poll()
+        took.append(time.monotonic() - t0)
+    assert min(took) < 0.5, took
+
+
+def test_a_shutdown_wakes_a_blocked_recv(link: tuple[Link, socket.socket]) -> None:
+    ours, _ = link
+    seen: list[BaseException] = []
+
+    def wait() -> None:
+        try:
+            ours.recv()
+        except LinkClosed as exc:
+            seen.append(exc)
+
+    t = threading.Thread(target=wait)
+    t.start()
+    ours.shutdown()
+    t.join(30.0)
+    assert not t.is_alive() and len(seen) == 1
+
+
+# --- addresses and the stop datagram -------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "address", "shown"),
+    [
+        ("unix:/run/s.sock", Address(unix_path="/run/s.sock"), "unix:/run/s.sock"),
+        ("10.0.0.2:7500", Address("10.0.0.2", 7500), "10.0.0.2:7500"),
+        ("somehost", Address("somehost", DEFAULT_PORT), "somehost:7400"),
+        (":7401", Address("127.0.0.1", 7401), "127.0.0.1:7401"),
+        ("h:0", Address("h", 0), "h:0"),
+        ("h:65535", Address("h", 65535), "h:65535"),
+        ("::1:7402", Address("::1", 7402), "::1:7402"),
+    ],
+)
+def test_addresses_parse_and_print(text: str, address: Address, shown: str) -> None:
+    assert Address.parse(text) == address
+    assert str(address) == shown
+    assert Address() == Address("127.0.0.1", 7400, None)
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("h:x", "control address 'h:x' must be HOST:PORT or unix:PATH"),
+        ("h:65536", "control address 'h:65536': port 65536 is outside 0..65535"),
+        ("h:-1", "control address 'h:-1': port -1 is outside 0..65535"),
+    ],
+)
+def test_bad_addresses_are_refused(text: str, words: str) -> None:
+    with pytest.raises(ValueError) as err:
+        Address.parse(text)
+    assert str(err.value) == words
+    assert err.value.__cause__ is None
+
+
+def test_the_stop_target_is_the_same_port_or_the_socket_beside() -> None:
+    assert stop_datagram_target(Address(unix_path="/r/c")) == (socket.AF_UNIX, "/r/c.stop")
+    assert stop_datagram_target(Address("127.0.0.1", 7411)) == (socket.AF_INET, ("127.0.0.1", 7411))
+    assert stop_datagram_target(Address("::1", 7411)) == (socket.AF_INET6, ("::1", 7411))
+
+
+def test_a_unix_address_connects_and_a_missing_one_raises(tmp_path: Path) -> None:
+    path = str(tmp_path / "c.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(path)
+    server.listen(1)
+    with server:
+        sock = Address(unix_path=path).connect(3.0)
+        with sock:
+            assert sock.family == socket.AF_UNIX and sock.gettimeout() == 3.0
+    with pytest.raises(OSError):
+        Address(unix_path=str(tmp_path / "none.sock")).connect()
+
+
+def test_a_tcp_address_connects_without_nagle() -> None:
+    server = socket.create_server(("127.0.0.1", 0))
+    with server:
+        port = server.getsockname()[1]
+        sock = Address("127.0.0.1", port).connect(2.5)
+        with sock:
+            assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+            assert sock.gettimeout() == 2.5
+
+
+def udp_answerer(
+    answer_on: int, reply: dict[str, Any]
+) -> tuple[socket.socket, list[bytes], threading.Thread]:
+    """A UDP socket that answers the `answer_on`-th datagram (counting from 1) and records them all, until
+    an empty one."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(10.0)
+    seen: list[bytes] = []
+
+    def serve() -> None:
+        while True:
+            data, who = sock.recvfrom(4096)
+            if not data:
+                return
+            seen.append(data)
+            if len(seen) == answer_on:
+                sock.sendto(msgpack.packb(reply), who)
+
+    t = threading.Thread(target=serve)
+    t.start()
+    return sock, seen, t
+
+
+def test_a_stop_datagram_is_sent_again_until_answered() -> None:
+    sock, seen, t = udp_answerer(3, {"ok": True, "id": None, "state": {"finger": "ESTOP"}})
+    with sock:
+        port = sock.getsockname()[1]
+        reply = send_stop_datagram(Address("127.0.0.1", port), {"op": "estop", "cause": "c"}, 0.2, 4)
+        sock.sendto(b"", ("127.0.0.1", port))
+        t.join(10.0)
+    assert reply == {"ok": True, "id": None, "state": {"finger": "ESTOP"}}
+    assert seen == [msgpack.packb({"op": "estop", "cause": "c"}, use_bin_type=True)] * 3
+
+
+def test_a_stop_datagram_nobody_answers_times_out_after_its_tries() -> None:
+    sock, seen, t = udp_answerer(99, {})
+    with sock:
+        port = sock.getsockname()[1]
+        with pytest.raises(TimeoutError) as err:
+            send_stop_datagram(Address("127.0.0.1", port), {"op": "estop"}, 0.05, 2)
+        assert str(err.value) == f"no answer to the stop datagram sent 2 times to ('127.0.0.1', {port})"
+        sock.sendto(b"", ("127.0.0.1", port))  # after the two, in order: the answerer's loop ends
+        t.join(15.0)
+    assert len(seen) == 2
+
+
+def test_a_stop_datagram_over_its_size_is_not_sent() -> None:
+    with pytest.raises(ProtocolError, match=f"exceeds {MAX_DATAGRAM_BYTES}"):
+        send_stop_datagram(Address("127.0.0.1", 9), {"op": "estop", "cause": "x" * MAX_DATAGRAM_BYTES})
+
+
+def test_a_unix_stop_datagram_is_answered_to_its_autobound_sender(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Twice from the same directory: the sender binds an abstract address, never a file of its own."""
+    monkeypatch.chdir(tmp_path)
+    base = tmp_path / "c.sock"
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(f"{base}.stop")
+    server.settimeout(10.0)
+
+    def answer() -> None:
+        for _ in range(2):
+            data, who = server.recvfrom(4096)
+            server.sendto(msgpack.packb({"ok": True, "got": msgpack.unpackb(data)["op"]}), who)
+
+    t = threading.Thread(target=answer)
+    t.start()
+    with server:
+        for op in ("disarm", "estop"):
+            assert send_stop_datagram(Address(unix_path=str(base)), {"op": op}, 2.0) == {
+                "ok": True,
+                "got": op,
+            }
+        t.join(10.0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.sock.stop"]
+
+
+class Recording(socket.socket):
+    """A socket that records every timeout set on it."""
+
+    timeouts: ClassVar[list[float | None]] = []
+
+    def settimeout(self, value: float | None) -> None:
+        Recording.timeouts.append(value)
+        super().settimeout(value)
+
+
+def test_a_stop_datagram_waits_half_a_second_for_each_of_four_answers(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    sock, seen, t = udp_answerer(99, {})
+    with sock:
+        port = sock.getsockname()[1]
+        Recording.timeouts = []
+        monkeypatch.setattr(socket, "socket", Recording)
+        with pytest.raises(TimeoutError) as err:
+            send_stop_datagram(Address("127.0.0.1", port), {"op": "estop"})
+        monkeypatch.undo()
+        assert Recording.timeouts == [0.5]
+        assert str(err.value) == f"no answer to the stop datagram sent 4 times to ('127.0.0.1', {port})"
+        sock.sendto(b"", ("127.0.0.1", port))
+        t.join(15.0)
+    assert len(seen) == 4
+
+
+def test_connections_time_out_after_five_seconds_by_default(tmp_path: Path) -> None:
+    path = str(tmp_path / "c.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(path)
+    server.listen(8)
+    tcp = socket.create_server(("127.0.0.1", 0))
+    with server, tcp:
+        for address in (Address(unix_path=path), Address("127.0.0.1", tcp.getsockname()[1])):
+            with address.connect() as sock:
+                assert sock.gettimeout() == 5.0
+        c = ControlClient(Address(unix_path=path))
+        assert c.timeout == 10.0 and c.token is None
+        c.connect()
+        assert c._sock is not None and c._sock.gettimeout() == 10.0
+        c.close()
+        c = ControlClient(f"unix:{path}", timeout=3.5)
+        c.connect()
+        assert c._sock is not None and c._sock.gettimeout() == 3.5
+        c.close()
+
+
+# --- the client ----------------------------------------------------------------------------------
+
+
+class OneShot:
+    """A TCP server that reads one frame per reply and answers with the replies given, in turn."""
+
+    def __init__(self, replies: list[Any], hang_up_first: bool = False) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.replies = replies
+        self.requests: list[dict[str, Any]] = []
+        self.hang_up_first = hang_up_first
+        self.thread = threading.Thread(target=self._serve)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        conn, _ = self.server.accept()
+        with conn:
+            conn.settimeout(10.0)
+            if self.hang_up_first:
+                conn.sendall(encode_frame(self.replies[0]))
+                conn.shutdown(socket.SHUT_RDWR)
+                return
+            for reply in self.replies:
+                self.requests.append(read_frame(conn))
+                conn.sendall(encode_frame(reply))
+
+    def close(self) -> None:
+        self.thread.join(10.0)
+        self.server.close()
+
+
+def test_the_client_numbers_requests_and_sends_the_token_only_where_needed() -> None:
+    s = OneShot([{"id": 1, "ok": True}, {"id": 2, "ok": True, "x": 5}])
+    try:
+        with ControlClient(f"127.0.0.1:{s.port}", token="tk", timeout=5.0) as c:
+            assert c.timeout == 5.0 and c.address == Address("127.0.0.1", s.port)
+            assert c.call("status") == {"id": 1, "ok": True}
+            assert c.call("arm", rig="finger") == {"id": 2, "ok": True, "x": 5}
+    finally:
+        s.close()
+    assert s.requests == [{"op": "status", "id": 1}, {"op": "arm", "id": 2, "rig": "finger", "token": "tk"}]
+
+
+def test_a_client_without_a_token_sends_none() -> None:
+    s = OneShot([{"id": 1, "ok": True}])
+    try:
+        c = ControlClient(Address("127.0.0.1", s.port))
+        assert c.call("arm") == {"id": 1, "ok": True}, "connects on the first send"
+        c.close()
+        c.close()
+    finally:
+        s.close()
+    assert s.requests == [{"op": "arm", "id": 1}]
+
+
+@pytest.mark.parametrize(
+    ("reply", "error", "words"),
+    [
+        ({"id": 1, "ok": False, "error": "no such rig"}, RequestFailed, "no such rig"),
+        ({"id": 1, "ok": False}, RequestFailed, "request failed"),
+        ({"id": 1}, RequestFailed, "request failed"),
+        ({"id": None, "ok": False, "error": "too many"}, ServerRefused, "too many"),
+        ({"id": None, "ok": False}, ServerRefused, "refused"),
+        ({"id": 7, "ok": True}, ProtocolError, "reply id 7 does not match request 1"),
+        ({"ok": True}, ProtocolError, "reply id None does not match request 1"),
+    ],
+)
+def test_the_client_reads_each_kind_of_reply(reply: dict[str, Any], error: type, words: str) -> None:
+    s = OneShot([reply])
+    try:
+        with ControlClient(f"127.0.0.1:{s.port}") as c:
+            with pytest.raises(error) as err:
+                c.call("status")
+            assert str(err.value) == words
+            assert type(err.value) is error
+    finally:
+        s.close()
+
+
+def test_a_client_not_connected_cannot_receive() -> None:
+    with pytest.raises(ProtocolError) as err:
+        ControlClient("127.0.0.1:9").receive()
+    assert str(err.value) == "not connected"
+
+
+def test_a_client_told_why_before_the_hang_up_raises_the_reason() -> None:
+    """The server refuses at once and hangs up; the client's send fails, and it reads the reason."""
+    s = OneShot([{"id": None, "ok": False, "error": "too many connections"}], hang_up_first=True)
+    try:
+        c = ControlClient(f"127.0.0.1:{s.port}", timeout=5.0)
+        c.connect()
+        s.thread.join(10.0)
+        assert c._refusal() == "too many connections"
+        c.close()
+    finally:
+        s.close()
+
+
+def unix_hang_up(path: str, then_say: dict[str, Any] | None) -> threading.Thread:
+    """A Unix server that accepts one connection, says `then_say` (if anything) and closes it."""
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(path)
+    server.listen(1)
+
+    def once() -> None:
+        with server:
+            conn, _ = server.accept()
+            with conn:
+                if then_say is not None:
+                    conn.sendall(encode_frame(then_say))
+
+    t = threading.Thread(target=once)
+    t.start()
+    return t
+
+
+def test_a_call_to_a_server_that_hung_up_raises_its_reason_or_the_broken_pipe(tmp_path: Path) -> None:
+    """On a Unix socket the send fails at once once the server has closed, and what it said before
+    is still there to read."""
+    told = str(tmp_path / "told.sock")
+    t = unix_hang_up(told, {"id": None, "ok": False, "error": "too many connections"})
+    c = ControlClient(f"unix:{told}")
+    c.connect()
+    t.join(10.0)
+    with pytest.raises(ServerRefused) as err:
+        c.call("status")
+    assert str(err.value) == "too many connections" and err.value.__cause__ is None
+    c.close()
+    silent = str(tmp_path / "silent.sock")
+    t = unix_hang_up(silent, None)
+    c = ControlClient(f"unix:{silent}")
+    c.connect()
+    t.join(10.0)
+    with pytest.raises(BrokenPipeError):
+        c.call("status")
+    c.close()
+
+
+def test_a_refusal_is_only_an_error_frame_with_no_id() -> None:
+    for reply, expected in [
+        ({"id": None, "ok": False, "error": "why"}, "why"),
+        ({"id": 1, "ok": False, "error": "why"}, None),
+        ({"id": None, "ok": True, "error": "why"}, None),
+    ]:
+        s = OneShot([reply], hang_up_first=True)
+        try:
+            c = ControlClient(f"127.0.0.1:{s.port}", timeout=5.0)
+            c.connect()
+            s.thread.join(10.0)
+            assert c._refusal() == expected, reply
+            assert c._refusal() is None, "nothing more to read: no reason"
+            c.close()
+        finally:
+            s.close()
+
+
+def test_request_limits_are_one_flat_map() -> None:
+    assert REQUEST_LIMITS.max_containers == 1 and REQUEST_LIMITS.max_bin_len == MAX_FRAME_BYTES
