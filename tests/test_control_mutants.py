@@ -37,6 +37,9 @@ from spinal.firmware_host.control.protocol import (
     send_stop_datagram,
     stop_datagram_target,
 )
+from spinal.firmware_host.control.server import ServerLimits
+
+TOKEN_ = "t0ken"  # test_control_server's token
 
 # --- the token file ------------------------------------------------------------------------------
 
@@ -681,3 +684,313 @@ def test_a_refusal_is_only_an_error_frame_with_no_id() -> None:
 
 def test_request_limits_are_one_flat_map() -> None:
     assert REQUEST_LIMITS.max_containers == 1 and REQUEST_LIMITS.max_bin_len == MAX_FRAME_BYTES
+
+
+# --- the server: the stop socket, refusals, the stop reserve and eviction -------------------------
+
+
+@pytest.fixture
+def hang_is_a_stop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The echo service never answers "hang"; ranked as a stop it stays in hand on the stop socket."""
+    import test_control_server
+
+    monkeypatch.setitem(test_control_server.RANKS, "hang", 1)
+
+
+def test_the_stop_socket_refuses_everything_but_a_stop_in_full() -> None:
+    from test_control_server import datagram, serve
+
+    with serve(ServerLimits()) as served, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(60.0)
+        assert datagram(s, served.udp, {"op": "arm", "id": 6}) == {
+            "id": None,
+            "ok": False,
+            "error": "only estop and disarm are served on the stop socket, not 'arm'",
+        }
+        assert datagram(s, served.udp, {"id": 6})["error"] == (
+            "only estop and disarm are served on the stop socket, not None"
+        )
+        assert datagram(s, served.udp, {"op": "disarm", "id": 7}) == {"id": 7, "ok": True, "echo": "disarm"}
+        body = {"op": "estop", "id": 8, "cause": ""}
+        body["cause"] = "c" * (MAX_DATAGRAM_BYTES - len(msgpack.packb(body)) - 2)  # fixstr → str16
+        exactly = msgpack.packb(body)
+        assert len(exactly) == MAX_DATAGRAM_BYTES
+        assert datagram(s, served.udp, None, exactly) == {"id": 8, "ok": True, "echo": "estop"}
+        assert datagram(s, served.udp, None, exactly + b"\x00") == {
+            "id": None,
+            "ok": False,
+            "error": "datagram of more than 1024 bytes refused",
+        }
+        counters = served.server.counters()
+        assert (counters["datagram_stops"], counters["datagrams_refused"]) == (2, 3)
+
+
+class FlakyDatagrams(socket.socket):
+    """A UDP socket whose first receive fails (as an ICMP error or a signal can make it)."""
+
+    failed = False
+
+    def recvfrom(self, n: int, *args: Any) -> Any:  # type: ignore[override]
+        if not FlakyDatagrams.failed:
+            FlakyDatagrams.failed = True
+            raise OSError(5, "I/O error")
+        return super().recvfrom(n, *args)
+
+
+def test_a_failed_receive_on_the_stop_socket_is_counted_and_the_next_stop_served() -> None:
+    from test_control_server import datagram, serve
+
+    with serve(ServerLimits()) as served, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        flaky = FlakyDatagrams(socket.AF_INET, socket.SOCK_DGRAM)
+        flaky.bind(("127.0.0.1", 0))
+        with flaky:
+            served.server.add_datagram(flaky)
+            s.settimeout(60.0)
+            assert datagram(s, flaky.getsockname(), {"op": "estop", "id": 1})["ok"]
+            assert served.server.counters()["datagrams_refused"] == 1
+
+
+def test_at_most_256_datagram_stops_are_in_hand(hang_is_a_stop: None) -> None:
+    from conftest import wait_until
+    from test_control_server import serve
+
+    with serve(ServerLimits()) as served, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(60.0)
+        for k in range(0, 256, 32):  # in batches, so the socket's buffer never drops one
+            for i in range(k, k + 32):
+                s.sendto(msgpack.packb({"op": "hang", "id": i}), served.udp)
+            wait_until(lambda k=k: served.server.counters()["datagram_stops"] == k + 32, "read")
+        s.sendto(msgpack.packb({"op": "estop", "id": 999}), served.udp)
+        data, _ = s.recvfrom(4096)
+        assert msgpack.unpackb(data) == {
+            "id": None,
+            "ok": False,
+            "error": "too many stops in hand: send again",
+        }
+        assert served.server.counters()["datagrams_refused"] == 1
+
+
+def test_a_datagram_stop_costs_one_of_the_stop_budget(hang_is_a_stop: None) -> None:
+    from conftest import wait_until
+    from test_control_server import Clock, serve
+
+    clock = Clock()  # frozen: the stop budget's burst of 10 is all there is
+    with (
+        serve(ServerLimits(stop_work_burst=10.0), clock) as served,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s,
+    ):
+        for i in range(12):
+            s.sendto(msgpack.packb({"op": "hang", "id": i}), served.udp)
+        wait_until(lambda: served.server.counters()["datagram_stops"] == 12, "read")
+        budget = served.server._stop_work
+        wait_until(lambda: len(served.requests) >= 10 or budget.level <= 0, "ten handed on, or none left")
+        assert len(served.requests) == 10
+
+
+def test_a_refusal_is_counted_and_names_no_request() -> None:
+    from test_control_server import serve
+
+    with serve(ServerLimits()) as served:
+        for n in (1, 2):
+            with served.connect() as s:
+                s.sendall(struct.pack(">I", 1 << 30))
+                assert read_frame(s) == {
+                    "id": None,
+                    "ok": False,
+                    "error": f"frame of {1 << 30} bytes refused: at most 16384 bytes before a request "
+                    "with the control token",
+                }
+            assert served.server.counters()["frames_refused"] == n
+
+
+def test_a_refused_client_is_heard_out_for_the_linger_then_closed() -> None:
+    """After a refusal the server reads and drops for _LINGER_S (2 s) on its clock, then closes."""
+    from test_control_server import Clock, closed_by_server, serve
+
+    clock = Clock()
+    with serve(ServerLimits(), clock) as served, served.connect() as s:
+        s.sendall(struct.pack(">I", 1 << 30))
+        assert read_frame(s)["ok"] is False
+        clock.now += 1.5
+        import time
+
+        time.sleep(0.3)  # a few housekeeping rounds at 1.5 s: still lingering
+        assert served.server.connection_count == 1
+        clock.now += 1.0
+        assert closed_by_server(s) or closed_by_server(s)
+
+
+def reserve_server(clock: Any) -> Any:
+    from test_control_server import serve
+
+    limits = ServerLimits(
+        max_connections=1, max_open_connections=1, stop_reserve=2, stop_frame_deadline_s=1e6
+    )
+    return serve(limits, clock)
+
+
+def test_a_full_stop_reserve_drops_a_refused_slot_first_then_an_idle_one(hang_is_a_stop: None) -> None:
+    from conftest import wait_until
+    from test_control_server import Clock, closed_by_server, packed
+
+    clock = Clock()
+    with reserve_server(clock) as served:
+        holder = served.connect()
+        holder.sendall(packed({"op": "list", "id": 1, "token": TOKEN_}))
+        assert read_frame(holder)["ok"]
+        idle = served.connect()  # the reserve's first slot: silent
+        wait_until(lambda: served.server.counters()["in_stop_reserve"] == 1, "in the reserve")
+        clock.now += 1.0
+        refused = served.connect()  # the second: it asks for something other than a stop
+        refused.sendall(packed({"op": "status", "id": 2}))
+        assert read_frame(refused)["ok"] is False
+        clock.now += 1.0
+        with served.connect() as newcomer:  # the reserve is full: the refused slot goes first
+            newcomer.sendall(packed({"op": "estop", "id": 3}))
+            assert read_frame(newcomer) == {"id": 3, "ok": True, "echo": "estop"}
+        assert closed_by_server(refused)
+        idle.sendall(packed({"op": "disarm", "id": 4}))
+        assert read_frame(idle) == {"id": 4, "ok": True, "echo": "disarm"}, "the idle slot was kept"
+        for s in (holder, idle, refused):
+            s.close()
+
+
+def test_a_stop_reserve_full_of_stops_in_hand_turns_a_newcomer_away(hang_is_a_stop: None) -> None:
+    """Two reserve slots each holding an unanswered stop; a third comer gets the reason, then a refused
+    slot frees one (its request is no longer in hand)."""
+    from conftest import wait_until
+    from test_control_server import Clock, packed, refusal
+
+    clock = Clock()
+    with reserve_server(clock) as served:
+        holder = served.connect()
+        holder.sendall(packed({"op": "list", "id": 1, "token": TOKEN_}))
+        assert read_frame(holder)["ok"]
+        stops = []
+        for i in range(2):
+            stops.append(served.connect())
+            stops[-1].sendall(packed({"op": "hang", "id": 10 + i}))
+            wait_until(lambda i=i: len(served.requests) == 2 + i, "the stop handed on")
+        too_many = "too many connections (at most 1): only estop and disarm are served until one closes"
+        with served.connect() as third:
+            assert refusal(third) == too_many
+        counters = served.server.counters()
+        assert (counters["turned_away"], counters["in_stop_reserve"]) == (1, 2)
+        for s in (holder, *stops):
+            s.close()
+
+
+def test_a_refused_reserve_slot_is_no_longer_holding_a_request(hang_is_a_stop: None) -> None:
+    from conftest import wait_until
+    from test_control_server import Clock, packed
+
+    clock = Clock()
+    with reserve_server(clock) as served:
+        holder = served.connect()
+        holder.sendall(packed({"op": "list", "id": 1, "token": TOKEN_}))
+        assert read_frame(holder)["ok"]
+        stop = served.connect()
+        stop.sendall(packed({"op": "hang", "id": 2}))
+        wait_until(lambda: len(served.requests) == 2, "the stop handed on")
+        refused = served.connect()
+        refused.sendall(packed({"op": "status", "id": 3}))
+        assert read_frame(refused)["ok"] is False
+        with served.connect() as newcomer:
+            newcomer.sendall(packed({"op": "estop", "id": 4}))
+            assert read_frame(newcomer) == {"id": 4, "ok": True, "echo": "estop"}
+        assert served.server.counters()["turned_away"] == 0
+        for s in (holder, stop, refused):
+            s.close()
+
+
+def test_a_tokenless_connection_whose_request_is_being_served_is_not_evicted() -> None:
+    """The tokenless cap is 2: one connection's request is in the service's hands (never answered),
+    the other is idle; a newcomer evicts the idle one, though the busy one was active longer ago."""
+    from conftest import wait_until
+    from test_control_server import Clock, closed_by_server, packed, serve
+
+    clock = Clock()
+    with serve(ServerLimits(max_connections=4, max_open_connections=2), clock) as served:
+        busy = served.connect()
+        wait_until(lambda: served.server.connection_count == 1, "accepted")
+        busy.sendall(packed({"op": "hang", "id": 1}))
+        wait_until(lambda: len(served.requests) == 1, "handed on")
+        clock.now += 1.0
+        idle = served.connect()
+        wait_until(lambda: served.server.connection_count == 2, "accepted")
+        clock.now += 1.0
+        with served.connect() as newcomer:
+            newcomer.sendall(packed({"op": "status", "id": 2}))
+            assert read_frame(newcomer)["ok"]
+        assert closed_by_server(idle)
+        assert not closed_by_server(busy)
+        busy.close()
+
+
+def test_a_tokenless_request_still_waiting_for_its_turn_may_be_evicted() -> None:
+    """A tokenless connection's own share spent (frozen clock): its second request waits; it is not being
+    served, so a newcomer may take its place; one whose request is in the service's hands stays."""
+    from conftest import wait_until
+    from test_control_server import Clock, closed_by_server, packed, serve
+
+    clock = Clock()
+    limits = ServerLimits(
+        max_connections=4,
+        max_open_connections=2,
+        open_connection_work_per_s=0.0,
+        open_connection_work_burst=1.0,
+    )
+    with serve(limits, clock) as served:
+        waiting = served.connect()
+        waiting.sendall(packed({"op": "status", "id": 1}))
+        assert read_frame(waiting)["ok"]
+        waiting.sendall(packed({"op": "status", "id": 2}))
+        wait_until(lambda: served.server.requests_queued == 1, "the second waits")
+        clock.now += 1.0
+        busy = served.connect()
+        busy.sendall(packed({"op": "hang", "id": 3}))
+        wait_until(lambda: len(served.requests) == 2, "handed on")
+        with served.connect() as newcomer:
+            newcomer.sendall(packed({"op": "status", "id": 4}))
+            assert read_frame(newcomer)["ok"]
+        assert closed_by_server(waiting)
+        assert not closed_by_server(busy)
+        busy.close()
+
+
+def test_a_stop_whose_reply_is_too_big_for_a_datagram_is_told_so_and_the_server_serves_on() -> None:
+    """A 1,005-character id fits the 1 KiB datagram and its echo does not. The server used to raise
+    out of its loop here (ProtocolError), ending the control channel for every client."""
+    from test_control_server import datagram, serve
+
+    with serve(ServerLimits()) as served, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(60.0)
+        reply = datagram(s, served.udp, {"op": "estop", "id": "i" * 1005})
+        assert reply == {"id": None, "ok": False, "error": "reply refused: frame of 1027 bytes exceeds 1024"}
+        assert datagram(s, served.udp, {"op": "estop", "id": 2}) == {"id": 2, "ok": True, "echo": "estop"}
+        with ControlClient(served.address, timeout=60.0) as c:
+            assert c.call("status")["echo"] == "status"
+
+
+def test_a_stop_datagram_whose_sender_is_gone_is_dropped_and_the_server_serves_on(
+    tmp_path: Path, hang_is_a_stop: None
+) -> None:
+    from conftest import wait_until
+    from test_control_server import datagram, serve
+
+    path = tmp_path / "stop"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as stop, serve(ServerLimits()) as served:
+        stop.bind(str(path))
+        served.server.add_datagram(stop)
+        gone = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        gone.bind(str(tmp_path / "gone"))
+        gone.sendto(msgpack.packb({"op": "hang", "id": 1}), str(path))
+        wait_until(lambda: len(served.requests) == 1, "handed on")
+        gone.close()
+        (tmp_path / "gone").unlink()
+        request = served.requests[0]
+        served.server.reply(request.conn_id, request.seq, {"id": 1, "ok": True})  # sendto: no such file
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+            s.bind(str(tmp_path / "me"))
+            s.settimeout(60.0)
+            assert datagram(s, str(path), {"op": "estop", "id": 2}) == {"id": 2, "ok": True, "echo": "estop"}

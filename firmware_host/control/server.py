@@ -578,8 +578,13 @@ class ControlServer:
     def _send_datagram(sock: socket.socket, address: Any, frame: dict[str, Any]) -> None:
         if not address:
             return  # an unbound Unix datagram sender: nowhere to answer
+        try:
+            data = encode_message(frame, MAX_DATAGRAM_BYTES)
+        except ProtocolError as exc:  # a reply too big for a datagram: say so instead (as `_queue` does)
+            refusal = {"id": None, "ok": False, "error": f"reply refused: {exc}"}
+            data = encode_message(refusal, MAX_DATAGRAM_BYTES)
         with contextlib.suppress(OSError, ValueError):
-            sock.sendto(encode_message(frame, MAX_DATAGRAM_BYTES), address)
+            sock.sendto(data, address)
 
     # -- the work budget ------------------------------------------------------------------------
 
