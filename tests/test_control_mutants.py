@@ -5,6 +5,7 @@ suite let through (`make mutation MODULES="control_wire control_server control_s
 
 from __future__ import annotations
 
+import math
 import socket
 import struct
 import threading
@@ -37,7 +38,7 @@ from spinal.firmware_host.control.protocol import (
     send_stop_datagram,
     stop_datagram_target,
 )
-from spinal.firmware_host.control.server import ServerLimits
+from spinal.firmware_host.control.server import ControlServer, ServerLimits
 
 TOKEN_ = "t0ken"  # test_control_server's token
 
@@ -994,3 +995,350 @@ def test_a_stop_datagram_whose_sender_is_gone_is_dropped_and_the_server_serves_o
             s.bind(str(tmp_path / "me"))
             s.settimeout(60.0)
             assert datagram(s, str(path), {"op": "estop", "id": 2}) == {"id": 2, "ok": True, "echo": "estop"}
+
+
+def test_a_bucket_refills_at_its_rate_up_to_its_burst_and_never_backwards() -> None:
+    from spinal.firmware_host.control.server import _Bucket
+
+    b = _Bucket(2.0, 5.0, 100.0)
+    assert (b.rate, b.burst, b.level, b.at) == (2.0, 5.0, 5.0, 100.0)
+    b.level = 0.0
+    assert b.now(101.0) == 2.0
+    assert b.now(100.5) == 2.0 and b.at == 100.5, "time going back adds nothing"
+    assert b.now(100.75) == 2.5
+    assert b.now(200.0) == 5.0
+    slow = _Bucket(0.5, 5.0, 0.0)
+    slow.level = 0.0
+    assert slow.now(1.0) == 0.5
+
+
+@pytest.mark.parametrize(
+    ("rate", "level", "above", "wait"),
+    [
+        (2.0, 0.0, 1.0, 0.5 + 1e-4),
+        (0.5, 0.0, 1.0, 2.0 + 1e-4),
+        (2.0, 1.0, 1.0, 1e-4),  # exactly at the mark: not yet above it
+        (2.0, 0.5, 1.0, 0.25 + 1e-4),
+        (2.0, 3.0, 1.0, 0.0),
+        (0.0, 0.0, 1.0, math.inf),
+        (0.0, 3.0, 1.0, 0.0),
+    ],
+)
+def test_a_buckets_wait_is_until_its_level_is_above_the_mark(
+    rate: float, level: float, above: float, wait: float
+) -> None:
+    from spinal.firmware_host.control.server import _Bucket
+
+    b = _Bucket(rate, 10.0, 0.0)
+    b.level = level
+    assert b.wait_s(0.0, above) == pytest.approx(wait, abs=1e-12)
+
+
+def test_counters_name_everything_the_server_held_and_refused() -> None:
+    from test_control_server import serve
+
+    with serve(ServerLimits()) as served:
+        assert served.server.counters() == dict.fromkeys(
+            [
+                "connections",
+                "tokenless",
+                "in_stop_reserve",
+                "accepted",
+                "evicted",
+                "turned_away",
+                "frames_refused",
+                "reserve_admitted",
+                "reserve_stops",
+                "datagram_stops",
+                "datagrams_refused",
+                "wrong_tokens",
+                "token_checks_held",
+            ],
+            0,
+        )
+
+
+def test_wrong_tokens_are_logged_at_most_every_ten_seconds_with_the_counts(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    import logging
+
+    from conftest import wait_until
+    from test_control_server import Clock, packed, serve
+
+    caplog.set_level(logging.WARNING, logger="spinal.firmware_host.control.server")
+    clock = Clock()
+    with serve(ServerLimits(token_check_burst=10.0), clock) as served:
+
+        def guess(i: int) -> None:
+            with served.connect() as s:
+                s.sendall(packed({"op": "arm", "id": i, "token": "wrong"}))
+                assert read_frame(s)["id"] == i
+            wait_until(lambda: served.server.counters()["wrong_tokens"] == i, "checked")
+
+        guess(1)
+        guess(2)
+        clock.now += 10.0
+        guess(3)
+        clock.now += 9.5
+        guess(4)
+    lines = [r.getMessage() for r in caplog.records if "wrong control token" in r.getMessage()]
+    assert lines == [
+        "wrong control token (1 so far, 1 since the last report); tokens are checked at most 1 a second",
+        "wrong control token (3 so far, 2 since the last report); tokens are checked at most 1 a second",
+    ]
+
+
+def test_a_stale_reply_to_a_timed_out_request_is_not_taken_for_the_next_ones() -> None:
+    from test_control_server import Clock, packed, serve
+
+    clock = Clock()
+    with serve(ServerLimits(request_deadline_s=5.0), clock) as served, served.connect() as s:
+        s.sendall(packed({"op": "hang", "id": 1}))
+        from conftest import wait_until
+
+        wait_until(lambda: len(served.requests) == 1, "handed on")
+        clock.now += 6.0
+        assert read_frame(s) == {"id": 1, "ok": False, "error": "request timed out after 5 s"}
+        s.sendall(packed({"op": "hang", "id": 2}))
+        wait_until(lambda: len(served.requests) == 2, "handed on")
+        first, second = served.requests
+        assert first.conn_id == second.conn_id and first.seq != second.seq
+        served.server.reply(first.conn_id, first.seq, {"id": 1, "ok": True, "late": True})
+        served.server.reply(second.conn_id, second.seq, {"id": 2, "ok": True})
+        assert read_frame(s) == {"id": 2, "ok": True}
+
+
+def test_a_disarm_carrying_a_wrong_token_waits_for_no_guess_and_no_tokenless_budget() -> None:
+    """Guesses and the tokenless budget spent on a frozen clock: a disarm (the lowest stop) with a token
+    is still a stop, served at once; a tokenless connection's own share is not spent on it."""
+    from conftest import wait_until
+    from test_control_server import RANKS, Clock, packed, serve
+
+    assert RANKS["disarm"] == 1
+    clock = Clock()
+    limits = ServerLimits(
+        token_check_burst=1.0,
+        open_work_burst=1.0,
+        open_connection_work_per_s=0.0,
+        open_connection_work_burst=1.0,
+    )
+    with serve(limits, clock) as served:
+        with served.connect() as s:
+            s.sendall(packed({"op": "list", "id": 1, "token": "wrong"}))
+            assert read_frame(s)["id"] == 1  # one guess, and the tokenless budget, spent
+        wait_until(lambda: served.server.counters()["wrong_tokens"] == 1, "checked")
+        with served.connect() as s:
+            s.sendall(packed({"op": "disarm", "id": 2, "token": "guess"}))
+            assert read_frame(s) == {"id": 2, "ok": True, "echo": "disarm"}
+            s.sendall(packed({"op": "estop", "id": 3}))
+            assert read_frame(s) == {"id": 3, "ok": True, "echo": "estop"}
+        assert served.server.counters()["wrong_tokens"] == 1, "the disarm's token was never tried"
+        assert served.server.counters()["token_checks_held"] == 0
+
+
+def test_a_stop_costs_a_tokenless_connection_none_of_its_own_share() -> None:
+    from test_control_server import Clock, packed, serve
+
+    clock = Clock()
+    limits = ServerLimits(open_connection_work_per_s=0.0, open_connection_work_burst=1.0)
+    with serve(limits, clock) as served, served.connect() as s:
+        s.sendall(packed({"op": "estop", "id": 1}))
+        assert read_frame(s)["id"] == 1
+        s.sendall(packed({"op": "status", "id": 2}))
+        assert read_frame(s) == {"id": 2, "ok": True, "echo": "status"}
+
+
+def test_the_tokenless_budget_holds_back_tokenless_requests_only() -> None:
+    from conftest import wait_until
+    from test_control_server import Clock, packed, serve
+
+    clock = Clock()
+    with serve(ServerLimits(open_work_burst=2.0), clock) as served:
+        socks = [served.connect() for _ in range(3)]
+        for i, s in enumerate(socks[:2]):
+            s.sendall(packed({"op": "status", "id": i}))
+            assert read_frame(s)["id"] == i
+        socks[2].sendall(packed({"op": "status", "id": 2}))
+        wait_until(lambda: served.server.requests_queued == 1, "the third tokenless one waits")
+        guess = served.connect()  # its token is tried at once (guesses left), then it waits its turn
+        guess.sendall(packed({"op": "status", "id": 3, "token": "wrong"}))
+        wait_until(lambda: served.server.requests_queued == 2, "the guess waits too")
+        assert served.server.counters()["wrong_tokens"] == 1
+        socks.append(guess)
+        with ControlClient(served.address, token=TOKEN_, timeout=60.0) as c:
+            assert c.call("arm")["echo"] == "arm", "a token holder is not held back by it"
+            assert c.call("status")["echo"] == "status"
+        counters = served.server.counters()
+        assert (counters["token_checks_held"], served.server.requests_queued) == (0, 2)
+        for s in socks:
+            s.close()
+
+
+class Scripted:
+    """The real server with a service of the test's own, run on the server's thread: `on_request`
+    gets the server and the request, as the daemon's service does."""
+
+    def __init__(self, handler: Any, limits: ServerLimits | None = None, clock: Any = None) -> None:
+        import time
+
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.seen: list[Any] = []
+        self.server = ControlServer(
+            [self.listener],
+            lambda r: handler(self.server, r),
+            lambda m: m.get("token") == TOKEN_,
+            limits or ServerLimits(),
+            lambda m: 0,
+            clock or time.monotonic,
+        )
+        self.thread = threading.Thread(target=self.server.serve, daemon=True)
+
+    def __enter__(self) -> Scripted:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.stop()
+        self.thread.join(60.0)
+        self.listener.close()
+
+    def connect(self) -> socket.socket:
+        return socket.create_connection(self.listener.getsockname(), timeout=60.0)
+
+
+def test_push_streams_events_to_a_subscriber_and_says_when_it_is_gone() -> None:
+    from conftest import wait_until
+    from test_control_server import packed
+
+    results: list[Any] = []
+
+    def handler(server: ControlServer, r: Any) -> None:
+        server.set_streaming(r.conn_id)
+        server.reply(r.conn_id, r.seq, {"id": r.message["id"], "ok": True})
+        results.append(("open", server.is_open(r.conn_id), server.is_open(r.conn_id + 1000)))
+        results.append(("push", [server.push(r.conn_id, {"event": i}) for i in range(3)]))
+        results.append(("gone", server.push(r.conn_id + 1000, {"event": -1})))
+
+    with Scripted(handler) as sc, sc.connect() as s:
+        s.sendall(packed({"op": "subscribe", "id": 1}))
+        assert [read_frame(s) for _ in range(4)] == [
+            {"event": 0},
+            {"event": 1},
+            {"event": 2},
+            {"id": 1, "ok": True},
+        ]
+        wait_until(lambda: len(results) == 3, "handled")
+    assert results == [("open", True, False), ("push", [True, True, True]), ("gone", False)]
+
+
+def test_push_to_a_closing_connection_is_refused_and_is_open_says_so() -> None:
+    from conftest import wait_until
+    from test_control_server import packed
+
+    results: list[Any] = []
+    conn: list[int] = []
+
+    def handler(server: ControlServer, r: Any) -> None:
+        conn.append(r.conn_id)
+        server.reply(r.conn_id, r.seq, {"id": 1, "ok": True})
+
+    with Scripted(handler) as sc, sc.connect() as s:
+        s.sendall(packed({"op": "status", "id": 1}))
+        assert read_frame(s)["ok"]
+        s.sendall(struct.pack(">I", 1 << 30))  # refused: the connection is closing
+        assert read_frame(s)["ok"] is False
+        sc.server.call_later(
+            0.0, lambda: results.append((sc.server.is_open(conn[0]), sc.server.push(conn[0], {"e": 1})))
+        )
+        sc.server._wake()
+        wait_until(lambda: len(results) == 1, "ran")
+    assert results == [(False, False)]
+
+
+def test_push_drops_events_a_slow_reader_or_a_spent_budget_cannot_take() -> None:
+    from conftest import wait_until
+    from test_control_server import Clock, packed
+
+    clock = Clock()
+    results: list[Any] = []
+
+    def handler(server: ControlServer, r: Any) -> None:
+        server.set_streaming(r.conn_id)
+        results.append([server.push(r.conn_id, {"event": i}) for i in range(5)])
+
+    limits = ServerLimits(work_burst=3.0, open_connection_work_burst=100.0, open_work_burst=100.0)
+    with Scripted(handler, limits, clock) as sc, sc.connect() as s:
+        s.sendall(packed({"op": "subscribe", "id": 1}))
+        wait_until(lambda: len(results) == 1, "handled")
+        assert results == [[True] * 5], "dropped events still report the connection alive"
+        got = [read_frame(s) for _ in range(2)]
+        assert got == [{"event": 0}, {"event": 1}], "the request cost 1, each event 1, of a burst of 3"
+        s.settimeout(0.5)
+        with pytest.raises(TimeoutError):
+            s.recv(1)
+
+
+def test_call_later_runs_on_the_servers_clock() -> None:
+    import time
+
+    from test_control_server import Clock
+
+    clock = Clock()
+    ran: list[float] = []
+    with Scripted(lambda server, r: None, clock=clock) as sc:
+        sc.server.call_later(5.0, lambda: ran.append(clock.now))
+        sc.server._wake()
+        time.sleep(0.3)
+        assert ran == []
+        clock.now += 4.9
+        sc.server._wake()
+        time.sleep(0.3)
+        assert ran == [], "not before its time"
+        clock.now += 0.2
+        from conftest import wait_until
+
+        wait_until(lambda: ran == [1005.1], "ran once its time came")
+
+
+def test_a_reader_is_called_on_the_servers_thread_when_readable() -> None:
+    from conftest import wait_until
+
+    ours, theirs = socket.socketpair()
+    calls: list[str] = []
+
+    def on_readable() -> None:
+        calls.append(threading.current_thread().name)
+        ours.recv(100)
+
+    with ours, theirs, Scripted(lambda server, r: None) as sc:
+        sc.server.add_reader(ours, on_readable)
+        sc.server._wake()
+        theirs.send(b"x")
+        wait_until(lambda: len(calls) == 1, "called")
+        assert calls == [sc.thread.name]
+
+
+def test_a_streaming_connection_is_not_idle() -> None:
+    import time
+
+    from test_control_server import Clock, closed_by_server, packed
+
+    clock = Clock()
+
+    def handler(server: ControlServer, r: Any) -> None:
+        if r.message["op"] == "subscribe":
+            server.set_streaming(r.conn_id)
+        server.reply(r.conn_id, r.seq, {"id": r.message["id"], "ok": True})
+
+    with Scripted(handler, ServerLimits(idle_timeout_s=10.0), clock) as sc:
+        streaming, idle = sc.connect(), sc.connect()
+        for s, op in ((streaming, "subscribe"), (idle, "status")):
+            s.sendall(packed({"op": op, "id": 1}))
+            assert read_frame(s)["ok"]
+        clock.now += 11.0
+        time.sleep(0.3)
+        assert closed_by_server(idle)
+        assert not closed_by_server(streaming)
+        streaming.close()
+        idle.close()

@@ -134,7 +134,9 @@ def restage_tests(module: Module) -> Path | None:
     return where
 
 
-def run(module: Module, max_children: int, survivors_only: bool = False) -> dict[str, object]:
+def run(
+    module: Module, max_children: int, survivors_only: bool = False, checked_only: bool = False
+) -> dict[str, object]:
     again = restage_tests(module) if survivors_only else None
     where = again or stage(module)
     env = {
@@ -145,7 +147,8 @@ def run(module: Module, max_children: int, survivors_only: bool = False) -> dict
     }
     # It must exist before Python starts: a missing folder on the path is cached as having nothing.
     (where / "mutants").mkdir(exist_ok=again is not None)
-    names = sorted(k for k, c in results(where).items() if c not in KILLED) if again else []
+    skip = KILLED | ({None} if checked_only else set())  # None: a mutant the last run did not reach
+    names = sorted(k for k, c in results(where).items() if c not in skip) if again else []
     mutmut = str(Path(sys.executable).with_name("mutmut"))
     started = time.monotonic()
     log = where / "mutmut.log"
@@ -205,6 +208,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="rerun only the last run's survivors against today's tests (same test files)",
     )
+    parser.add_argument(
+        "--checked-only",
+        action="store_true",
+        help="with --survivors: only the mutants the last run checked (not those its budget left unrun)",
+    )
     args = parser.parse_args(argv)
     unknown = [n for n in args.names if n not in known]
     if unknown:
@@ -214,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     for module in chosen:
         if args.budget_s:
             module.budget_s = args.budget_s
-        result = run(module, args.max_children, args.survivors)
+        result = run(module, args.max_children, args.survivors, args.checked_only)
         report(result)
         out.append(result)
     if args.json:
