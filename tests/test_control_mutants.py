@@ -873,10 +873,12 @@ def test_a_stop_reserve_full_of_stops_in_hand_turns_a_newcomer_away(hang_is_a_st
             stops[-1].sendall(packed({"op": "hang", "id": 10 + i}))
             wait_until(lambda i=i: len(served.requests) == 2 + i, "the stop handed on")
         too_many = "too many connections (at most 1): only estop and disarm are served until one closes"
-        with served.connect() as third:
-            assert refusal(third) == too_many
+        for _ in range(2):
+            with served.connect() as third:
+                assert refusal(third) == too_many
         counters = served.server.counters()
-        assert (counters["turned_away"], counters["in_stop_reserve"]) == (1, 2)
+        assert (counters["turned_away"], counters["in_stop_reserve"]) == (2, 2)
+        assert counters["reserve_admitted"] == 2
         for s in (holder, *stops):
             s.close()
 
@@ -1342,3 +1344,104 @@ def test_a_streaming_connection_is_not_idle() -> None:
         assert not closed_by_server(streaming)
         streaming.close()
         idle.close()
+
+
+class FailingListener(socket.socket):
+    """A listener whose first accept fails as it does when the process is out of file descriptors."""
+
+    failed = False
+
+    def accept(self) -> Any:  # type: ignore[override]
+        if not FailingListener.failed:
+            FailingListener.failed = True
+            raise OSError(24, "Too many open files")
+        return super().accept()
+
+
+def test_a_failed_accept_is_logged_and_the_connection_taken_later(caplog: pytest.LogCaptureFixture) -> None:
+    import logging
+    import time
+
+    from test_control_server import packed
+
+    caplog.set_level(logging.WARNING, logger="spinal.firmware_host.control.server")
+    listener = FailingListener(socket.AF_INET, socket.SOCK_STREAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(8)
+
+    def handler(server: ControlServer, r: Any) -> None:
+        server.reply(r.conn_id, r.seq, {"id": r.message["id"], "ok": True})
+
+    box: list[ControlServer] = []
+    server = ControlServer(
+        [listener], lambda r: handler(box[0], r), lambda m: False, ServerLimits(), lambda m: 0, time.monotonic
+    )
+    box.append(server)
+    thread = threading.Thread(target=server.serve, daemon=True)
+    thread.start()
+    try:
+        with socket.create_connection(listener.getsockname(), timeout=60.0) as s:
+            s.sendall(packed({"op": "status", "id": 1}))
+            assert read_frame(s) == {"id": 1, "ok": True}
+    finally:
+        server.stop()
+        thread.join(60.0)
+        listener.close()
+    assert [r.getMessage() for r in caplog.records] == [
+        "control channel cannot accept: [Errno 24] Too many open files"
+    ]
+
+
+def test_a_client_that_gave_up_while_its_request_waited_is_dropped_not_served() -> None:
+    from conftest import wait_until
+    from test_control_server import Clock, packed, serve
+
+    clock = Clock()
+    with serve(ServerLimits(open_work_burst=1.0, open_work_per_s=1.0), clock) as served:
+        first = served.connect()
+        first.sendall(packed({"op": "status", "id": 1}))
+        assert read_frame(first)["id"] == 1
+        quitter = served.connect()
+        quitter.sendall(packed({"op": "status", "id": 99}))
+        wait_until(lambda: served.server.requests_queued == 1, "it waits")
+        quitter.close()
+        wait_until(lambda: served.server.connection_count == 1, "the quitter seen gone", timeout_s=30.0)
+        clock.now += 5.0
+        with served.connect() as s:
+            s.sendall(packed({"op": "status", "id": 2}))
+            assert read_frame(s)["id"] == 2
+        assert [r.message["id"] for r in served.requests] == [1, 2]
+        first.close()
+
+
+def test_a_waiting_client_that_sends_more_is_alive_and_its_bytes_untouched() -> None:
+    """While its request waits, what a client sends next stays in the socket: looking for its hang-up
+    must neither take those bytes nor take them for one."""
+    import time
+
+    from conftest import wait_until
+    from test_control_server import Clock, packed, serve
+
+    clock = Clock()
+    limits = ServerLimits(open_work_burst=1.0, open_work_per_s=1.0)
+    with serve(limits, clock) as served, served.connect() as s:
+        s.sendall(packed({"op": "status", "id": 1}))
+        assert read_frame(s)["id"] == 1
+        s.sendall(packed({"op": "status", "id": 2}))
+        wait_until(lambda: served.server.requests_queued == 1, "it waits")
+        s.sendall(packed({"op": "status", "id": 3}))
+        time.sleep(0.3)  # the server looks at it a few times while it waits
+        clock.now += 5.0
+        assert read_frame(s)["id"] == 2
+        clock.now += 5.0
+        assert read_frame(s) == {"id": 3, "ok": True, "echo": "status"}
+
+
+def test_waking_the_server_never_raises_even_when_its_wake_buffer_is_full() -> None:
+    server = ControlServer([], lambda r: None, lambda m: False)
+    try:
+        for _ in range(300_000):  # far more than a socket pair's buffer holds
+            server._wake()
+    finally:
+        server.stop()
+        server.serve()  # returns at once (stopping), and closes what it holds
