@@ -742,6 +742,7 @@ def test_a_failed_receive_on_the_stop_socket_is_counted_and_the_next_stop_served
     from test_control_server import datagram, serve
 
     with serve(ServerLimits()) as served, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        FlakyDatagrams.failed = False  # mutmut runs the tests more than once in one process
         flaky = FlakyDatagrams(socket.AF_INET, socket.SOCK_DGRAM)
         flaky.bind(("127.0.0.1", 0))
         with flaky:
@@ -860,7 +861,7 @@ def test_a_stop_reserve_full_of_stops_in_hand_turns_a_newcomer_away(hang_is_a_st
     """Two reserve slots each holding an unanswered stop; a third comer gets the reason, then a refused
     slot frees one (its request is no longer in hand)."""
     from conftest import wait_until
-    from test_control_server import Clock, packed, refusal
+    from test_control_server import Clock, packed
 
     clock = Clock()
     with reserve_server(clock) as served:
@@ -875,7 +876,8 @@ def test_a_stop_reserve_full_of_stops_in_hand_turns_a_newcomer_away(hang_is_a_st
         too_many = "too many connections (at most 1): only estop and disarm are served until one closes"
         for _ in range(2):
             with served.connect() as third:
-                assert refusal(third) == too_many
+                assert read_frame(third) == {"id": None, "ok": False, "error": too_many}
+                assert third.recv(1) == b""
         counters = served.server.counters()
         assert (counters["turned_away"], counters["in_stop_reserve"]) == (2, 2)
         assert counters["reserve_admitted"] == 2
@@ -1365,6 +1367,7 @@ def test_a_failed_accept_is_logged_and_the_connection_taken_later(caplog: pytest
     from test_control_server import packed
 
     caplog.set_level(logging.WARNING, logger="spinal.firmware_host.control.server")
+    FailingListener.failed = False  # mutmut runs the tests more than once in one process
     listener = FailingListener(socket.AF_INET, socket.SOCK_STREAM)
     listener.bind(("127.0.0.1", 0))
     listener.listen(8)
