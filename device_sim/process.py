@@ -24,7 +24,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -94,8 +94,10 @@ class EmulatorProcess:
         seed: int | None = None,
         timeout_s: float = COME_UP_S,
         cpus: tuple[int, ...] | None = None,
+        overrides: Sequence[str] = (),
     ) -> None:
         cmd = [sys.executable, "-m", "spinal", "sim", "serve", "--config", str(config), "--pty"]
+        cmd += [f"--set={text}" for text in overrides]  # the bench wired as the daemon's own config
         cmd += ["--parent", str(os.getpid())]
         if seed is not None:
             cmd += ["--seed", str(seed)]

@@ -10,6 +10,7 @@ allowed, and a misspelt section or key is refused, never ignored.
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -393,7 +394,13 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: {exc}") from None
 
 
-def load_config(path: Path | str) -> DaemonConfig:
-    """Read a TOML config file; relative paths inside it are relative to the file."""
+def load_config(path: Path | str, overrides: Sequence[str] = ()) -> DaemonConfig:
+    """Read a TOML config file; relative paths inside it are relative to the file. `overrides` are
+    `--set section.key=value` texts, written into the TOML before it is checked (config_overrides.py)."""
     path = Path(path)
-    return parse_config(_read_toml(path), path.parent, source=path.resolve())
+    raw = _read_toml(path)
+    if overrides:
+        from spinal.firmware_host.config_overrides import parse_with_overrides
+
+        return parse_with_overrides(raw, overrides, lambda d: parse_config(d, path.parent, path.resolve()))
+    return parse_config(raw, path.parent, source=path.resolve())

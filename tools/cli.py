@@ -152,7 +152,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     control: ControlProcess | None = None
     view = None
     try:
-        config = _apply_run_overrides(load_config(args.config), args)
+        config = _apply_run_overrides(load_config(args.config, args.set), args)
         emulated = [r for r in config.rigs if r.emulator_section().get("enabled")]
         if args.lockstep and len(emulated) != len(config.rigs):
             raise ConfigError("--lockstep runs the emulator in-process; it cannot drive real boards")
@@ -197,7 +197,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                 from spinal.device_sim.process import EmulatorProcess
 
                 emulator_proc = EmulatorProcess(
-                    Path(args.config), seed=args.seed, cpus=config.process.emulator_cpu_affinity
+                    Path(args.config),
+                    seed=args.seed,
+                    cpus=config.process.emulator_cpu_affinity,
+                    overrides=args.set,
                 )
                 config = config.with_bus_addresses(
                     {b: a for b, a in emulator_proc.addresses.items() if b in {x.name for x in config.buses}}
@@ -331,13 +334,13 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
 
     try:
         if args.config:
-            config = load_config(args.config)
+            config = load_config(args.config, args.set)
             if args.rig and args.rig not in {r.kind for r in config.rigs} | {r.name for r in config.rigs}:
                 raise ConfigError(f"{args.config} has no rig {args.rig!r}")
         elif args.rig:
             from spinal.device_sim.rigs import bench_config
 
-            config = bench_config({"soft": "soft_arm"}.get(args.rig, args.rig))
+            config = bench_config({"soft": "soft_arm"}.get(args.rig, args.rig), args.set)
         else:
             raise ServeError("name a rig (e.g. finger) or give --config CONFIG")
         options = ServeOptions(
@@ -598,6 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"spinal {__version__}")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv: debug)")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    from spinal.tools.config_set import add_set_argument
 
     run = sub.add_parser(
         "run",
@@ -654,6 +658,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="serve a Foxglove live view on loopback while it runs (default 127.0.0.1:8765; `spinal view`)",
     )
+    add_set_argument(run)
     run.set_defaults(func=cmd_run)
 
     sim = sub.add_parser("sim", help="hardware emulator").add_subparsers(dest="sim_command", required=True)
@@ -675,6 +680,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument(
         "--parent", type=int, metavar="PID", help="end when process PID ends (the daemon that started it)"
     )
+    add_set_argument(serve)
     serve.set_defaults(func=cmd_sim_serve)
 
     pol = sub.add_parser("policy", help="policy files").add_subparsers(dest="policy_command", required=True)
@@ -837,6 +843,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     doctor.add_argument("--no-emulator", action="store_true", help="real boards: start no emulator")
     doctor.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    add_set_argument(doctor)
     doctor.set_defaults(func=cmd_doctor)
     return p
 

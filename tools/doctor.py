@@ -289,7 +289,7 @@ def run_doctor(args: argparse.Namespace) -> int:
     try:
         if not args.listen > 0 or args.listen > 600:
             raise ConfigError(f"--listen {args.listen}: must be above 0 and at most 600 seconds")
-        config = load_config(args.config)
+        config = load_config(args.config, args.set)
         overrides = _parse_can_overrides(args.can or [])
         if "" in overrides:
             if len(config.buses) != 1:
@@ -301,7 +301,7 @@ def run_doctor(args: argparse.Namespace) -> int:
         if emulated and not args.no_emulator and not overrides:
             from spinal.device_sim.process import EmulatorProcess
 
-            emulator = EmulatorProcess(Path(args.config))
+            emulator = EmulatorProcess(Path(args.config), overrides=args.set)
             config = config.with_bus_addresses(
                 {b: a for b, a in emulator.addresses.items() if b in {x.name for x in config.buses}}
             )

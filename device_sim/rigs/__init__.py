@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -45,15 +45,16 @@ def known_kinds() -> list[str]:
     return sorted(m.name for m in pkgutil.iter_modules(__path__) if m.ispkg)
 
 
-def bench_config(kind: str) -> Any:
-    """The emulated bench's own default wiring for a rig kind (`device_sim/rigs/<kind>/bench.toml`)."""
+def bench_config(kind: str, overrides: Sequence[str] = ()) -> Any:
+    """The emulated bench's own default wiring for a rig kind (`device_sim/rigs/<kind>/bench.toml`),
+    with `--set` overrides."""
     from pathlib import Path
 
     from spinal.firmware_host.config import load_config
 
     if kind not in known_kinds():
         raise ValueError(f"no emulator for rig kind {kind!r}; emulated rigs: {known_kinds()}")
-    return load_config(Path(__file__).parent / kind / "bench.toml")
+    return load_config(Path(__file__).parent / kind / "bench.toml", overrides)
 
 
 def build_emulator(spec: RigSpec, endpoints: Endpoints, seed: int | None = None) -> Emulator:

@@ -12,6 +12,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from spinal.tools.config_set import add_set_argument
+
 SUBJECTS = tuple(range(1, 8))
 
 
@@ -27,6 +29,19 @@ def add_common(p: argparse.ArgumentParser, out_default: str, subjects_help: str)
     p.add_argument("--seed", type=int, default=0, help="the run's seed: the same seed gives the same files")
     p.add_argument("--out", default=out_default, metavar="DIR", help="directory the results are written to")
     p.add_argument("--config", default="configs/fes.toml", help="the FES rig's daemon config")
+    add_set_argument(p)
+
+
+def fes_config(args: argparse.Namespace, command: str) -> Any:
+    """--config with its --set overrides for the episode API, or None once the refusal is printed."""
+    from spinal.firmware_host.config import ConfigError
+    from spinal.tools.fes.tasks import base_config
+
+    try:
+        return base_config(args.config, args.set)
+    except ConfigError as exc:
+        print(f"spinal {command}: {exc}", file=sys.stderr)
+        return None
 
 
 def add_upload(p: argparse.ArgumentParser) -> None:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from spinal.tools.fes.cli_common import add_common, progress_bar, subjects
+from spinal.tools.fes.cli_common import add_common, fes_config, progress_bar, subjects
 from spinal.tools.subcommands import group
 
 
@@ -49,13 +49,15 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
 
     from spinal.tools.fes import report, store
     from spinal.tools.fes.session import run_task
-    from spinal.tools.fes.tasks import base_config, task_by_name, tasks_for
+    from spinal.tools.fes.tasks import task_by_name, tasks_for
 
     tasks = [task_by_name(t) for t in args.task] if args.task else tasks_for(subjects(args), args.level)
     controllers = args.controller or ["RL", "PID"]
     policies = Path(args.policies)
     prefix = {"RL": "fes_ppo", "PID": "fes_pid"}
-    config = base_config(args.config)
+    config = fes_config(args, "evaluate fes")
+    if config is None:
+        return 2
     missing = [
         f"{prefix[c]}_{t.name}.spol"
         for t in tasks

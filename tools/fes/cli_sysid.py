@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from spinal.tools.fes.cli_common import add_common, progress_bar, subjects
+from spinal.tools.fes.cli_common import add_common, fes_config, progress_bar, subjects
 from spinal.tools.subcommands import group
 
 
@@ -40,10 +40,12 @@ def cmd_sysid_fes(args: argparse.Namespace) -> int:
     from spinal.tools.fes import store
     from spinal.tools.fes.acquire import AcquisitionConfig, acquire
     from spinal.tools.fes.step_probe import StepProbeConfig, probe
-    from spinal.tools.fes.tasks import base_config, subject_tasks
+    from spinal.tools.fes.tasks import subject_tasks
     from spinal.tools.sysid.surrogate import SurrogateConfig, train_surrogate
 
-    config = base_config(args.config)
+    config = fes_config(args, "sysid fes")
+    if config is None:
+        return 2
     root = Path(args.out)
     protocol = AcquisitionConfig(samples=args.samples, seed=args.seed)
     step = StepProbeConfig(width_us=args.step_width, repetitions=args.step_repetitions, seed=args.seed)

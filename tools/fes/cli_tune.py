@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from spinal.tools.fes.cli_common import add_common, add_upload, progress_bar, subjects, upload
+from spinal.tools.fes.cli_common import add_common, add_upload, fes_config, progress_bar, subjects, upload
 from spinal.tools.subcommands import group
 
 
@@ -42,11 +42,13 @@ def cmd_tune_pid(args: argparse.Namespace) -> int:
     from spinal.policies.bundle import atomic_write
     from spinal.tools.fes import store
     from spinal.tools.fes.step_probe import StepProbeConfig, probe, tuned_pid, tuning_config
-    from spinal.tools.fes.tasks import base_config, task_by_name, tasks_for
+    from spinal.tools.fes.tasks import task_by_name, tasks_for
 
     tasks = [task_by_name(t) for t in args.task] if args.task else tasks_for(subjects(args))
     root, out = Path(args.steps), Path(args.out)
-    config = base_config(args.config)
+    config = fes_config(args, "tune pid")
+    if config is None:
+        return 2
     responses: dict[tuple[int, str], Any] = {}
     written = []
     out.mkdir(parents=True, exist_ok=True)

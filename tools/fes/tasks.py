@@ -8,6 +8,7 @@ for two flexions (targets 90° and 70°) and at 125° for two extensions (120° 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -86,9 +87,9 @@ def tasks_for(subjects: list[int] | None = None, levels: list[str] | None = None
     return chosen
 
 
-def base_config(path: Path | str = DEFAULT_CONFIG) -> DaemonConfig:
-    """A FES config for the episode API: no policy store, no control channel."""
-    cfg = load_config(path)
+def base_config(path: Path | str = DEFAULT_CONFIG, overrides: Sequence[str] = ()) -> DaemonConfig:
+    """A FES config for the episode API (with `--set` overrides): no policy store, no control channel."""
+    cfg = load_config(path, overrides)
     return replace(cfg, store_dir=None, control=ControlConfig(enabled=False))
 
 
