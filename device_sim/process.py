@@ -94,10 +94,10 @@ class EmulatorProcess:
         seed: int | None = None,
         timeout_s: float = COME_UP_S,
         cpus: tuple[int, ...] | None = None,
-        overrides: Sequence[str] = (),
+        overrides: Sequence[str] | None = None,
     ) -> None:
         cmd = [sys.executable, "-m", "spinal", "sim", "serve", "--config", str(config), "--pty"]
-        cmd += [f"--set={text}" for text in overrides]  # the bench wired as the daemon's own config
+        cmd += [f"--set={text}" for text in overrides or ()]  # the bench wired as the daemon's own config
         cmd += ["--parent", str(os.getpid())]
         if seed is not None:
             cmd += ["--seed", str(seed)]

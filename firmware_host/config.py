@@ -394,7 +394,7 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: {exc}") from None
 
 
-def load_config(path: Path | str, overrides: Sequence[str] = ()) -> DaemonConfig:
+def load_config(path: Path | str, overrides: Sequence[str] | None = None) -> DaemonConfig:
     """Read a TOML config file; relative paths inside it are relative to the file. `overrides` are
     `--set section.key=value` texts, written into the TOML before it is checked (config_overrides.py)."""
     path = Path(path)

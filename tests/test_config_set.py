@@ -140,13 +140,15 @@ def test_a_lockstep_run_with_set_is_the_run_of_the_edited_file(
     edited.write_text(text)
     plain = _lockstep(config, tmp_path / "plain.tlm", capsys=capsys)
     by_file = _lockstep(edited, tmp_path / "file.tlm", capsys=capsys)
-    by_set = _lockstep(config, tmp_path / "set.tlm", "safety.slew_ma_per_tick=50", "emulator.seed=4", capsys=capsys)
+    sets = ("safety.slew_ma_per_tick=50", "emulator.seed=4")
+    by_set = _lockstep(config, tmp_path / "set.tlm", *sets, capsys=capsys)
     rows = {name: read(tmp_path / f"{name}.tlm").rows for name in ("plain", "file", "set")}
     assert rows["set"].tobytes() == rows["file"].tobytes(), "the same run, bit for bit"
     assert rows["set"].tobytes() != rows["plain"].tobytes(), "and not the run of the unedited file"
     step = {name: np.abs(np.diff(r["command"], axis=0)).max() for name, r in rows.items()}
     assert step["set"] <= 50.0 < step["plain"], f"the override reached the limiter: {step}"
-    assert by_set["rigs"]["finger"]["task"] == by_file["rigs"]["finger"]["task"] != plain["rigs"]["finger"]["task"]
+    task = [run["rigs"]["finger"]["task"] for run in (by_set, by_file, plain)]
+    assert task[0] == task[1] != task[2], task
 
 
 def test_a_real_time_run_hands_its_overrides_to_the_emulator_process(

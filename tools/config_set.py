@@ -13,5 +13,5 @@ SET_HELP = (
 
 
 def add_set_argument(p: argparse.ArgumentParser) -> None:
-    """`--set`, repeatable, into `args.set` (a list, empty when not given)."""
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help=SET_HELP)
+    """`--set`, repeatable, into `args.set` (None when not given)."""
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help=SET_HELP)

@@ -45,7 +45,7 @@ def known_kinds() -> list[str]:
     return sorted(m.name for m in pkgutil.iter_modules(__path__) if m.ispkg)
 
 
-def bench_config(kind: str, overrides: Sequence[str] = ()) -> Any:
+def bench_config(kind: str, overrides: Sequence[str] | None = None) -> Any:
     """The emulated bench's own default wiring for a rig kind (`device_sim/rigs/<kind>/bench.toml`),
     with `--set` overrides."""
     from pathlib import Path

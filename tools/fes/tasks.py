@@ -87,7 +87,7 @@ def tasks_for(subjects: list[int] | None = None, levels: list[str] | None = None
     return chosen
 
 
-def base_config(path: Path | str = DEFAULT_CONFIG, overrides: Sequence[str] = ()) -> DaemonConfig:
+def base_config(path: Path | str = DEFAULT_CONFIG, overrides: Sequence[str] | None = None) -> DaemonConfig:
     """A FES config for the episode API (with `--set` overrides): no policy store, no control channel."""
     cfg = load_config(path, overrides)
     return replace(cfg, store_dir=None, control=ControlConfig(enabled=False))
