@@ -91,6 +91,7 @@ def test_a_file_refused_on_its_own_keeps_its_own_error(tmp_path: Path) -> None:
 COMMANDS = {
     "run": ["run", str(FINGER), "--lockstep", "--duration", "0.1"],
     "doctor": ["doctor", str(FINGER), "--listen", "0.1"],
+    "config check": ["config", "check", str(FINGER)],
     "sim serve": ["sim", "serve", "--config", str(FINGER), "--duration", "0.1"],
     "sim serve bench": ["sim", "serve", "finger", "--duration", "0.1"],
     "tune pid": ["tune", "pid", "--config", str(FES), "--subject", "1"],

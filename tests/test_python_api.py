@@ -4,6 +4,7 @@ every example in `spinal.Client`'s docstrings and in the doc page runs against a
 from __future__ import annotations
 
 import doctest
+import re
 import subprocess
 import sys
 from typing import Any
@@ -85,3 +86,29 @@ def test_a_connection_the_daemon_closed_is_opened_again_once(live: LiveDaemon) -
     fresh._conn._sock.shutdown(socket.SHUT_RDWR)  # type: ignore[union-attr]
     with pytest.raises(OSError):  # never used: not an idle close, nothing is sent twice
         fresh.status()
+
+
+def page_examples(globs: dict[str, Any]) -> doctest.DocTest:
+    """Every ```pycon block of docs/python-api.md, in order, as one session (line numbers the page's)."""
+    text = PAGE.read_text()
+    parser = doctest.DocTestParser()
+    examples = []
+    for block in re.finditer(r"```pycon\n(.*?)```", text, re.S):
+        first_line = text.count("\n", 0, block.start(1))
+        for example in parser.get_examples(block.group(1), PAGE.name):
+            example.lineno += first_line
+            examples.append(example)
+    assert len(examples) >= 15
+    return doctest.DocTest(examples, globs, PAGE.name, str(PAGE), 0, text)
+
+
+def test_the_pages_examples_run_against_a_daemon(
+    live: LiveDaemon, names: dict[str, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(ROOT)  # the page's paths are the repository's, as in the README
+    live.ensure_running()
+    run_doctest(page_examples(dict(names)))
+
+
+def test_the_readme_links_the_page() -> None:
+    assert "(docs/python-api.md)" in (ROOT / "README.md").read_text()

@@ -495,13 +495,13 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_config_check(args: argparse.Namespace) -> int:
-    from spinal.firmware_host.config import ConfigError
+    from spinal.firmware_host.config import ConfigError, load_config
     from spinal.firmware_host.daemon import DaemonError
     from spinal.firmware_host.policy_store import StoreError
     from spinal.tools.config_cmd import check_config
 
     try:
-        report = check_config(Path(args.config))
+        report = check_config(Path(args.config), load_config(args.config, args.set) if args.set else None)
     except (ConfigError, DaemonError, StoreError, OSError) as exc:
         print(f"spinal config check: {exc}", file=sys.stderr)
         return EXIT_REFUSED
@@ -775,6 +775,7 @@ def build_parser() -> argparse.ArgumentParser:
         "exit status: 0 the config would start; 2 it would be refused (the reason on stderr).",
     )
     check.add_argument("config", help="TOML config, e.g. configs/finger.toml")
+    add_set_argument(check)
     check.set_defaults(func=cmd_config_check)
     ref = cfg.add_parser(
         "reference",
