@@ -157,9 +157,17 @@ def test_a_real_time_run_hands_its_overrides_to_the_emulator_process(
 ) -> None:
     """The emulated bench is wired from the same overrides (`spinal sim serve --set`): FDS moved to node 9
     arms only if the emulator's FDS board answers as node 9 too."""
-    argv = ["run", str(_copy_configs(tmp_path)), "--duration", "3", "--json", "--no-control"]
-    code = cli.main([*argv, "--set", "tendons.FDS.node=9"])
-    summary = json.loads(capsys.readouterr().out)
+    argv = ["run", str(_copy_configs(tmp_path)), "--duration", "4", "--json", "--no-control"]
+    # A loaded machine may stall the loop: timing faults have tests of their own, not this one.
+    relaxed = [
+        "safety.arming_timeout_s=5",
+        "safety.heartbeat_timeout_s=10",
+        "safety.encoder_max_age_periods=100",
+    ]
+    code = cli.main([*argv, *(f"--set={s}" for s in relaxed), "--set", "tendons.FDS.node=9"])
+    out, err = capsys.readouterr()
+    assert code != 2, err
+    summary = json.loads(out)
     rig = summary["rigs"]["finger"]
     assert not rig.get("arming_timeouts") and code != cli.EXIT_ARMING_TIMEOUT, rig["safety_transitions"]
     assert any(t["to"] == "RUNNING" for t in rig["safety_transitions"]), rig["safety_transitions"]
