@@ -42,9 +42,9 @@ FES_ELBOW = "spinal/FesElbow-v0"
 FES_ELBOW_SURROGATE = "spinal/FesElbowSurrogate-v0"
 
 # Where each environment class lives: a move of its module is a change of one of these lines.
-FES_RIG_ENV = "spinal.device_sim.rigs.fes_elbow.rig_env:FesRigEnv"
-FES_SURROGATE_ENV = "spinal.device_sim.rigs.fes_elbow.envs:SurrogateEnv"
-FES_SURROGATE_VEC_ENV = "spinal.device_sim.rigs.fes_elbow.envs:SurrogateVecEnv"
+FES_RIG_ENV = "spinal.tools.rigs.fes_elbow.rig_env:FesRigEnv"
+FES_SURROGATE_ENV = "spinal.tools.rigs.fes_elbow.envs:SurrogateEnv"
+FES_SURROGATE_VEC_ENV = "spinal.tools.rigs.fes_elbow.envs:SurrogateVecEnv"
 
 
 def fes_elbow(

@@ -15,10 +15,10 @@ import pytest
 from fes_synthetic import small_surrogate
 
 import spinal.envs
-from spinal.device_sim.rigs.fes_elbow.envs import SurrogateEnv, SurrogateVecEnv
-from spinal.device_sim.rigs.fes_elbow.rig_env import FesRigEnv
 from spinal.tools.fes import store
 from spinal.tools.fes.tasks import task_by_name
+from spinal.tools.rigs.fes_elbow.envs import SurrogateEnv, SurrogateVecEnv
+from spinal.tools.rigs.fes_elbow.rig_env import FesRigEnv
 
 
 def test_the_modules_example_runs() -> None:
@@ -33,7 +33,8 @@ def test_the_ids_resolve_from_a_fresh_interpreter_and_registering_is_light() -> 
     code = (
         "import sys, gymnasium\n"
         "import spinal.envs\n"
-        "heavy = [m for m in sys.modules if m.startswith(('torch', 'mujoco', 'spinal.device_sim'))]\n"
+        "loaded = ('torch', 'mujoco', 'spinal.device_sim', 'spinal.tools')\n"
+        "heavy = [m for m in sys.modules if m.startswith(loaded)]\n"
         "assert not heavy, heavy\n"
         "print(sorted(i for i in gymnasium.registry if i.startswith('spinal/')))\n"
     )

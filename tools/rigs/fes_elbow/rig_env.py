@@ -29,13 +29,14 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from spinal.device_sim.episode import run_episode
-from spinal.device_sim.rigs.fes_elbow.envs import _HIGH, _LOW, DT
 from spinal.firmware_host.config import DaemonConfig
 from spinal.firmware_host.policy_loader import LoadedPolicy, load_for_rig
 from spinal.policies.bundle import Manifest, pack_bundle
 from spinal.policies.contract import Contract
 from spinal.policies.fes_signals import ACTIONS, CHANNELS, OBSERVATIONS, RATE_HZ, RIG, channel_signals
 from spinal.policies.pulse_train import KIND, PulseTrainPayload, encode_payload
+from spinal.tools.rigs.fes_elbow.envs import DT
+from spinal.tools.sysid.surrogate import STATE_HIGH, STATE_LOW
 
 _END = None  # what the worker puts on the observation queue when the daemon's run is over
 
@@ -111,7 +112,7 @@ class FesRigEnv(gymnasium.Env):
             current, width = (names.index(sig.name) for sig in channel_signals(ch))
             self._writes.append(((current, float(s[f"{ch}_current_max_ma"])), (width, pulse_width_us)))
         self.observation_space = spaces.Box(
-            _LOW.astype(np.float32), _HIGH.astype(np.float32), dtype=np.float32
+            STATE_LOW.astype(np.float32), STATE_HIGH.astype(np.float32), dtype=np.float32
         )
         self.action_space = spaces.Discrete(3)
         self._bridge: _Bridge | None = None
@@ -231,7 +232,8 @@ class FesRigVecEnv(VectorEnv):
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space
         self.observation_space = spaces.Box(
-            np.tile(_LOW, (num_envs, 1)).astype(np.float32), np.tile(_HIGH, (num_envs, 1)).astype(np.float32)
+            np.tile(STATE_LOW, (num_envs, 1)).astype(np.float32),
+            np.tile(STATE_HIGH, (num_envs, 1)).astype(np.float32),
         )
         self.action_space = spaces.MultiDiscrete(np.full(num_envs, 3))
         self.obs_mean, self.obs_std = np.asarray(obs_mean), np.asarray(obs_std)

@@ -9,7 +9,8 @@ period; the reward is on the state the action produced). With `brake_band_deg` t
 repetition on the rig does: once the observed angle is within the band of the target with the observed
 speed below `brake_velocity_deg_s`, stimulation stops and the elbow brake holds the arm where it is for
 the rest of the episode (the reward goes on, on the held angle). `SurrogateVecEnv` steps a whole batch of
-episodes in one numpy call per step; `SurrogateEnv` is one episode.
+episodes in one numpy call per step; `SurrogateEnv` is one episode. Their transition is the surrogate
+module's `next_states`, which its `open_loop` runs on recorded action sequences to validate surrogates.
 """
 
 from __future__ import annotations
@@ -22,14 +23,9 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from spinal.tools.sysid.surrogate import Surrogate, update_history
+from spinal.tools.sysid.surrogate import STATE_HIGH, STATE_LOW, Surrogate, next_states
 
 DT = 0.04
-ANGLE_RANGE_DEG = (50.0, 180.0)
-VELOCITY_LIMIT = 1000.0
-ACCELERATION_LIMIT = 20000.0
-_LOW = np.array([ANGLE_RANGE_DEG[0], -VELOCITY_LIMIT, -ACCELERATION_LIMIT])
-_HIGH = np.array([ANGLE_RANGE_DEG[1], VELOCITY_LIMIT, ACCELERATION_LIMIT])
 
 
 @dataclass(frozen=True)
@@ -94,12 +90,7 @@ class _SurrogateBatch:
                 np.abs(seen[:, 1]) < task.brake_velocity_deg_s
             )
             action = np.where(braked, 0, action)
-        update_history(self.history, self.running, action)
-        x = self.inputs
-        x[:, :3] = self.state
-        x[:, 3:7] = self.history
-        x[:, 7] = action
-        moved = np.clip(self.surrogate.predict(x), _LOW, _HIGH)
+        moved = next_states(self.surrogate, self.state, self.history, self.running, action, self.inputs)
         if braked.any():
             held = self.state.copy()
             held[:, 1:] = 0.0
@@ -115,8 +106,8 @@ class _SurrogateBatch:
 
 
 def _observation_space(shape: tuple[int, ...]) -> spaces.Box:
-    low = np.broadcast_to(_LOW, shape).astype(np.float32)
-    high = np.broadcast_to(_HIGH, shape).astype(np.float32)
+    low = np.broadcast_to(STATE_LOW, shape).astype(np.float32)
+    high = np.broadcast_to(STATE_HIGH, shape).astype(np.float32)
     return spaces.Box(low, high, dtype=np.float32)
 
 
