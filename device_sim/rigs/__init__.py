@@ -7,7 +7,7 @@ one rig: `advance_to(t_ns)` steps its physics and boards, `fault(request)` injec
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -54,11 +54,12 @@ def _emulator_of(kind: str) -> Any:
     return found
 
 
-def bench_config(kind: str) -> Any:
-    """The emulated bench's own default wiring for a rig kind or alias (its plug-in's bench TOML)."""
+def bench_config(kind: str, overrides: Sequence[str] | None = None) -> Any:
+    """The emulated bench's own default wiring for a rig kind or alias (its plug-in's bench TOML), with
+    `--set` overrides."""
     from spinal.firmware_host.config import load_config
 
-    return load_config(_emulator_of(kind).bench.load())
+    return load_config(_emulator_of(kind).bench.load(), overrides)
 
 
 def build_emulator(spec: RigSpec, endpoints: Endpoints, seed: int | None = None) -> Emulator:
