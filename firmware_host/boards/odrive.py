@@ -1,5 +1,5 @@
 """The host side of ODrive axes on CANSimple: what a rig on ODrive boards reuses (the finger's tendons,
-a lab's own rig, one axis driving a pendulum).
+a lab's own rig on one axis or many).
 
 Feedback frames (heartbeat, encoder estimates, Iq) are decoded into `AxesState` with the clock time
 each arrived, so every signal has an age; torques leave as one Set_Input_Torque batch per bus per tick.
