@@ -20,13 +20,14 @@ from typing import Any
 
 from bench.common import FINGER, emit, finger_config, machine
 from bench.loop_timing import bare_loop
+from spinal.rt import strict_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _toml_table(name: str, table: dict[str, Any]) -> str:
     # JSON's numbers, booleans, strings and lists of ints are TOML's.
-    return f"[{name}]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in table.items()) + "\n"
+    return f"[{name}]\n" + "".join(f"{k} = {strict_json.dumps(v)}\n" for k, v in table.items()) + "\n"
 
 
 def config(folder: Path, pinned: bool) -> Path:

@@ -8,7 +8,6 @@ the same run (their ratio is what carries from one machine to another).
 from __future__ import annotations
 
 import itertools
-import json
 import os
 import platform
 import statistics
@@ -22,6 +21,7 @@ import mujoco
 
 from spinal.device_sim.rigs.finger.plant import FingerPlant
 from spinal.firmware_host.config import ControlConfig, DaemonConfig, load_config
+from spinal.rt import strict_json
 
 ROOT = Path(__file__).resolve().parents[1]
 FINGER = ROOT / "configs" / "finger.toml"
@@ -64,4 +64,4 @@ def raw_mj_step(seconds: float, plant: FingerPlant | None = None) -> tuple[float
 
 def emit(name: str, figures: dict[str, Any]) -> None:
     """One JSON line per benchmark so bench/run_all.py can collect them."""
-    print(json.dumps({"bench": name, **figures}))
+    print(strict_json.dumps({"bench": name, **figures}))

@@ -64,6 +64,7 @@ import numpy as np
 
 from bench.common import FINGER, ROOT, emit, finger_config, machine
 from spinal.firmware_host.config import DaemonConfig
+from spinal.rt import strict_json
 
 TOKEN = "bench-token"
 HOSTILE = {
@@ -319,7 +320,7 @@ def prober_main(args: argparse.Namespace) -> None:
     state = ""
     plain: ControlClient | None = None
     next_stop = time.monotonic() + PROBE_EVERY_S
-    print(json.dumps({"ready": True}), flush=True)
+    print(strict_json.dumps({"ready": True}), flush=True)
     while not done.wait(STATUS_EVERY_S):
         for kind in ("token", "tokenless"):
             try:
@@ -368,15 +369,15 @@ def prober_main(args: argparse.Namespace) -> None:
             holder.call("arm")
         except Exception as exc:
             failures.append((time.time(), f"rearm:{type(exc).__name__}"))
-    print(json.dumps({"stops": stops, "status": status, "failures": failures}), flush=True)
+    print(strict_json.dumps({"stops": stops, "status": status, "failures": failures}), flush=True)
 
 
 def attacker_main(args: argparse.Namespace) -> None:
     attacker = Attacker(args.attacker, args.to, args.duration)
     attacker.prepare()
-    print(json.dumps({"ready": True}), flush=True)
+    print(strict_json.dumps({"ready": True}), flush=True)
     sys.stdin.readline()
-    print(json.dumps(attacker.run()), flush=True)
+    print(strict_json.dumps(attacker.run()), flush=True)
 
 
 # -- the daemon's side (this process) -------------------------------------------------------------
@@ -713,14 +714,14 @@ def main() -> None:
     if args.prober:
         prober_main(args)
         return
-    print(json.dumps({"machine": machine(), "build": build_cost_of_the_largest_policy()}), flush=True)
+    print(strict_json.dumps({"machine": machine(), "build": build_cost_of_the_largest_policy()}), flush=True)
     ok = True
     for name in args.attack or ATTACKS:
         with tempfile.TemporaryDirectory() as tmp:
             figures = run_attack(name, args.duration, Path(tmp), args.emulator)
         emit("control_attacks", figures)
         ok = ok and all(figures["pass"].values())
-    print(json.dumps({"all_pass": ok}))
+    print(strict_json.dumps({"all_pass": ok}))
 
 
 if __name__ == "__main__":

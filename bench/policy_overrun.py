@@ -60,6 +60,7 @@ from spinal.policies import onnx_check
 from spinal.policies.contract import Contract
 from spinal.policies.fes_signals import ACTIONS, OBSERVATIONS, RATE_HZ, RIG
 from spinal.policies.onnx_policy import DiscreteStim, OnnxPayload, OnnxPolicy
+from spinal.rt import strict_json
 from spinal.rt.process import below_the_loop
 from spinal.tools.export.onnx_export import fes_discrete_policy
 
@@ -314,7 +315,7 @@ def uploader_main(what: str, address: str, duration_s: float) -> None:
     again and again for `duration_s`, then a quick policy (the next request is served); one JSON line of
     what came back."""
     data = policy_file(bomb() if what == "upload_bomb" else many_nodes(), what)
-    print(json.dumps({"ready": True}), flush=True)
+    print(strict_json.dumps({"ready": True}), flush=True)
     sys.stdin.readline()
     answers: list[str] = []
     seconds: list[float] = []
@@ -331,7 +332,7 @@ def uploader_main(what: str, address: str, duration_s: float) -> None:
         "next_upload": answer,
         "next_upload_s": round(next_s, 3),
     }
-    print(json.dumps(result), flush=True)
+    print(strict_json.dumps(result), flush=True)
 
 
 class Uploader:
@@ -493,14 +494,14 @@ def main() -> None:
     if args.uploader:
         uploader_main(args.uploader, args.to, args.duration)
         return
-    print(json.dumps({"machine": machine()}), flush=True)
+    print(strict_json.dumps({"machine": machine()}), flush=True)
     ok = True
     for name in args.attack or ATTACKS:
         with tempfile.TemporaryDirectory() as tmp:
             figures = run_attack(name, args.duration, Path(tmp))
         emit("policy_overrun", figures)
         ok = ok and all(figures["pass"].values())
-    print(json.dumps({"all_pass": ok}))
+    print(strict_json.dumps({"all_pass": ok}))
 
 
 if __name__ == "__main__":

@@ -41,13 +41,13 @@ for i in range(n):
     f = tmp / f"p{i}.spol"
     f.write_bytes(padded(size + 96 * i))
     files.append(f)
-print(json.dumps({"ready": True}), flush=True)
+print(strict_json.dumps({"ready": True}), flush=True)
 sys.stdin.readline()
 for f in files:
     start = time.perf_counter()
     reply = upload_file(f, lambda: ControlClient(address, token=sys.argv[5]), activate=True)
     wall = time.perf_counter() - start
-    print(json.dumps({"wall_s": wall, "tick": reply["tick"], "bytes": f.stat().st_size}), flush=True)
+    print(strict_json.dumps({"wall_s": wall, "tick": reply["tick"], "bytes": f.stat().st_size}), flush=True)
     time.sleep(0.5)
 """
 

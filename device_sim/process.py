@@ -29,6 +29,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
+from spinal.rt import strict_json
 from spinal.rt.process import start_pinned
 
 log = logging.getLogger(__name__)
@@ -173,7 +174,7 @@ class EmulatorProcess:
     def request(self, request: dict[str, Any]) -> None:
         """Send a fault or reset request (the process logs what it did on its stderr)."""
         assert self.proc.stdin is not None
-        self.proc.stdin.write(json.dumps(request) + "\n")
+        self.proc.stdin.write(strict_json.dumps(request) + "\n")
         self.proc.stdin.flush()
 
     def close(self) -> None:

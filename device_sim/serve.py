@@ -33,8 +33,8 @@ from spinal.rt.scheduler import LoopConfig, Phase, Scheduler
 
 log = logging.getLogger(__name__)
 
-IDLE_AFTER_S = 0.5  # no host traffic for this long: step the bench at its idle rate
-IDLE_HZ = 20.0
+IDLE_AFTER_S = 0.5  # no host traffic for this long: step the bench at its idle rate ...
+IDLE_HZ = 20.0  # ... this, or the fastest rate a bench's boards broadcast unasked (`broadcast_hz`)
 
 
 class ServeError(ValueError):
@@ -209,9 +209,10 @@ def serve(config: DaemonConfig, options: ServeOptions, announce: Callable[[dict[
     clock = MonotonicClock(spin_margin_ns=0)  # sleep only: spinning would starve the pty threads
     start = [clock.now_ns()]
     end_ns = start[0] + round(options.duration_s * 1e9) if options.duration_s else None
-    idle_every = max(1, round(options.rate_hz / IDLE_HZ))
-    activity = {"seen": -1, "at": clock.now_ns()}
     emulators = list(bench.emulators.values())
+    idle_hz = max([IDLE_HZ, *(getattr(emu, "broadcast_hz", IDLE_HZ) for emu in emulators)])
+    idle_every = max(1, int(options.rate_hz // idle_hz))
+    activity = {"seen": -1, "at": clock.now_ns()}
 
     def step(tick: int) -> None:
         while not requests.empty():

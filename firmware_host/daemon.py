@@ -8,7 +8,6 @@ simulated clock; in real time the emulator is a separate process on the other en
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import threading
@@ -38,6 +37,7 @@ from spinal.firmware_host.transports.can_transport import CanPort, CanRecorder, 
 from spinal.firmware_host.transports.frame_router import FrameRouter
 from spinal.firmware_host.transports.serial_transport import SerialError, SerialPort
 from spinal.policies.base import Policy
+from spinal.rt import strict_json
 from spinal.rt.clock import Clock, MonotonicClock, SimClock
 from spinal.rt.process import ProcessReport, apply_process_setup, gc_paused
 from spinal.rt.scheduler import Phase, Scheduler, TickInfo
@@ -532,7 +532,7 @@ class Daemon:
         deterministic, the log is); a disk that refuses it is reported in the summary."""
         path = telemetry.with_name(telemetry.name + ".stats.json")
         try:
-            path.write_text(json.dumps({"summary": summary, "histograms": stats}, indent=1))
+            strict_json.write(path, {"summary": summary, "histograms": stats})
         except OSError as exc:
             failure = WriteFailure.of(path, exc)
             log.error("stats: writing %s failed (%s)", path, failure.error)

@@ -195,12 +195,16 @@ def read_bundle(path: Path | str) -> Bundle:
 
 
 def atomic_write(path: Path | str, data: bytes) -> None:
-    """Temp file, fsync, rename, fsync the directory: after a crash, the old bytes or the new."""
+    """Temp file, fsync, rename, fsync the directory: after a crash, the old bytes or the new.
+
+    The file gets 0666 less the umask, as `open()` gives (0644 under the usual 022): the temp file's
+    own 0600 would keep a policy from the rest of a shared lab account."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o666 & ~_umask())
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -213,3 +217,15 @@ def atomic_write(path: Path | str, data: bytes) -> None:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it (os.umask sets it, racing other threads)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    return 0o022

@@ -6,13 +6,14 @@ Imports are deferred to each subcommand so `spinal run` never loads the training
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import signal
 import sys
 from pathlib import Path
 from typing import Any
+
+from spinal.rt import strict_json
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -237,7 +238,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             plots.append(str(out))
         summary["plot"] = plots
     if args.json:
-        print(json.dumps(summary))
+        print(strict_json.dumps(summary))
     else:
         print(format_summary(summary))
     return run_exit_code(summary)
@@ -280,7 +281,7 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
             parent_pid=args.parent,
         )
         options.check()
-        return serve(config, options, lambda where: print(json.dumps(where), flush=True))
+        return serve(config, options, lambda where: print(strict_json.dumps(where), flush=True))
     except (ConfigError, ServeError, ValueError, OSError) as exc:
         print(f"spinal sim serve: {exc}", file=sys.stderr)
         return EXIT_REFUSED
@@ -298,7 +299,7 @@ def cmd_policy_inspect(args: argparse.Namespace) -> int:
         return 2
     doc = {"payload_sha256": bundle.payload_sha256, "payload_bytes": len(bundle.payload)}
     doc.update(bundle.manifest.as_dict())
-    print(json.dumps(doc, indent=2))
+    print(strict_json.dumps(doc, indent=2))
     return 0
 
 
@@ -458,7 +459,7 @@ def cmd_telemetry_info(args: argparse.Namespace) -> int:
         info = read(args.file).info()
     except ValueError as exc:
         return _fail("telemetry info", exc)
-    print(json.dumps(info, indent=1) if args.json else format_info(info))
+    print(strict_json.dumps(info, indent=1) if args.json else format_info(info))
     return EXIT_OK
 
 

@@ -12,7 +12,6 @@ one is meant (arm, disarm).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from typing import Any
 
@@ -26,6 +25,7 @@ from spinal.firmware_host.control.protocol import (
     send_stop_datagram,
     stop_datagram_target,
 )
+from spinal.rt import strict_json
 from spinal.tools.control_target import add_target_arguments, target_address, target_token
 
 OPS = ("list", "arm", "disarm", "estop", "rollback", "activate", "shadow")
@@ -130,4 +130,4 @@ def _stop(address: Address, op: str, request: dict[str, Any]) -> int:
 def _print_reply(reply: dict[str, Any]) -> None:
     reply.pop("id", None)
     reply.pop("ok", None)
-    print(json.dumps(reply, indent=2))
+    print(strict_json.dumps(reply, indent=2))

@@ -11,7 +11,6 @@ boards as odrivetool's inspection.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections import defaultdict
@@ -26,6 +25,7 @@ from spinal.firmware_host.protocols import cansimple as cs
 from spinal.firmware_host.rigs.finger.task_board import SWITCH_POSITION_ID, decode_switch_position
 from spinal.firmware_host.transports.bus_load import frame_bits
 from spinal.firmware_host.transports.can_transport import TransportError, hold_bus, open_bus
+from spinal.rt import strict_json
 
 SETTLE_S = 0.2  # after the first requests, before measuring: an idle emulated bench wakes up
 POLL_S = 0.2  # Get_Error requests this often to every node
@@ -312,5 +312,5 @@ def run_doctor(args: argparse.Namespace) -> int:
     finally:
         if emulator is not None:
             emulator.close()
-    print(json.dumps(report) if args.json else format_report(report))
+    print(strict_json.dumps(report) if args.json else format_report(report))
     return EXIT_OK if report["ok"] else EXIT_PROBLEMS

@@ -14,7 +14,6 @@ the one live probe is a SCHED_FIFO attempt on a throw-away thread, to catch what
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import sys
@@ -25,6 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from spinal.firmware_host.config import ConfigError, DaemonConfig, load_config
+from spinal.rt import strict_json
 
 __all__ = ["Check", "HostFiles", "host_checks", "parse_cpu_list", "run_host_check"]
 
@@ -543,5 +543,5 @@ def run_host_check(args: argparse.Namespace) -> int:
             print(f"spinal doctor: {exc}", file=sys.stderr)
             return 2
     checks = host_checks(HostFiles(), wanted)
-    print(json.dumps(report(checks, wanted)) if args.json else format_checks(checks, wanted))
+    print(strict_json.dumps(report(checks, wanted)) if args.json else format_checks(checks, wanted))
     return 0

@@ -8,11 +8,11 @@ nothing else differs. Imports are deferred so `spinal run` never loads these.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
+from spinal.rt import strict_json
 from spinal.tools.subcommands import group
 
 DEFAULT_OUT = Path("out/soft")
@@ -74,9 +74,7 @@ class _Bar:
 
 
 def _write_json(path: Path, doc: Any) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=1) + "\n")
-    return path
+    return strict_json.write(path, doc)
 
 
 # --- spinal identify soft ---------------------------------------------------------------------------
@@ -146,7 +144,7 @@ def cmd_identify_soft(args: argparse.Namespace) -> int:
                 memory = soft_memory.Memory.load(out / "memory.json")
             title = f"Workspace, {len(ws.tip_mm)} points ({args.source}), extent {ws.extent_mm.round(1)} mm"
             written.append(soft_plots.workspace_figure(ws.tip_mm, out / "fig6_workspace.png", title, memory))
-            print(json.dumps(ws.summary()))
+            print(strict_json.dumps(ws.summary()))
     for path in written:
         print(f"wrote {path}")
     return 0
@@ -231,7 +229,7 @@ def _upload(path: Path, args: argparse.Namespace) -> int:
     token = read_token(Path(args.token_file)) if args.token_file else None
     address = Address.parse(args.upload)
     reply = upload_file(path, lambda: ControlClient(address, token=token), activate=args.activate)
-    print(f"uploaded {path} to {args.upload}: {json.dumps(reply)}")
+    print(f"uploaded {path} to {args.upload}: {strict_json.dumps(reply)}")
     return 0
 
 
@@ -373,7 +371,7 @@ def cmd_evaluate_soft(args: argparse.Namespace) -> int:
     for path in written:
         print(f"wrote {path}")
     for row in report["table"]:
-        print(json.dumps(row))
+        print(strict_json.dumps(row))
     return 0
 
 

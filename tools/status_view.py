@@ -7,7 +7,6 @@ so an older or newer daemon still shows what it can instead of crashing the oper
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from typing import Any
@@ -19,6 +18,7 @@ from rich.table import Table
 from rich.text import Text
 
 from spinal.firmware_host.control.protocol import Address, ControlClient, ProtocolError, RequestFailed
+from spinal.rt import strict_json
 from spinal.tools.control_target import add_target_arguments, target_address
 
 STATE_COLOURS = {"IDLE": "white", "ARMING": "cyan", "RUNNING": "green", "SAFE": "yellow", "ESTOP": "red"}
@@ -270,11 +270,6 @@ def _reply_fields(reply: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in reply.items() if k not in ("id", "ok")}
 
 
-def _json_default(value: Any) -> Any:
-    """msgpack can carry bytes; JSON cannot, so show them as hex."""
-    if isinstance(value, bytes):
-        return value.hex()
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
 def _print_once(client: ControlClient, address: Address, as_json: bool) -> int:
@@ -288,7 +283,7 @@ def _print_once(client: ControlClient, address: Address, as_json: bool) -> int:
         print(f"spinal status: cannot reach {address}: {_reason(exc)}", file=sys.stderr)
         return 2
     if as_json:
-        print(json.dumps(status, default=_json_default))
+        print(strict_json.dumps(status))
     else:
         Console().print(render(status))
     return 0

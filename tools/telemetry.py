@@ -9,7 +9,6 @@ the rows as a numpy structured array or a pandas DataFrame.
 
 from __future__ import annotations
 
-import json
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from spinal.rt import strict_json
 from spinal.rt.telemetry import MAGIC, parse_telemetry
 
 SIGNAL_FIELDS = {
@@ -177,8 +177,8 @@ def export(tlm: Telemetry, out: Path, fmt: str) -> Path:
 
     table = pa.Table.from_pandas(df, preserve_index=False)
     extra = {
-        b"spinal.meta": json.dumps(tlm.meta).encode(),
-        b"spinal.units": json.dumps(df.attrs["units"]).encode(),
+        b"spinal.meta": strict_json.dumps(tlm.meta).encode(),
+        b"spinal.units": strict_json.dumps(df.attrs["units"]).encode(),
     }
     table = table.replace_schema_metadata({**(table.schema.metadata or {}), **extra})
     pq.write_table(table, out)

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from spinal.rt import strict_json
 from spinal.tools.subcommands import group
 
 
@@ -88,7 +89,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     paths = write_outputs(report, Path(args.out))
     doc = json.loads(paths["summary"].read_text())
     keys = [k for k in doc if k.startswith(("initial_", "final_"))] + ["rollouts", "wall_s", "cpu_s"]
-    print(json.dumps({k: doc[k] for k in keys} | {"out": str(args.out)}))
+    print(strict_json.dumps({k: doc[k] for k in keys} | {"out": str(args.out)}))
     if args.upload:
         return _upload(paths["policy"], args)
     return 0

@@ -16,7 +16,6 @@ position-only variant (V-F, Fig. 9c/d) relearns the main targets with only posit
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from spinal.device_sim.episode import run_episode
+from spinal.rt import strict_json
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_memory import Memory
 from spinal.tools.train import sarsa
@@ -244,5 +244,5 @@ def table(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def save(report: dict[str, Any], out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "evaluation.json"
-    path.write_text(json.dumps(report, indent=1) + "\n")
+    strict_json.write(path, report)
     return path

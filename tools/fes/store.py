@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from spinal.policies.bundle import atomic_write
+from spinal.rt import strict_json
 from spinal.tools.fes.acquire import Acquisition, AcquisitionConfig
 from spinal.tools.fes.step_probe import StepProbeConfig, StepResponse
 from spinal.tools.sysid.surrogate import Surrogate
@@ -34,7 +35,7 @@ def policy_dir(root: Path) -> Path:
 
 def write_json(path: Path, doc: Any) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, (json.dumps(doc, indent=2, default=_jsonable) + "\n").encode())
+    atomic_write(path, (strict_json.dumps(doc, indent=2) + "\n").encode())
     return path
 
 
@@ -42,14 +43,6 @@ def read_json(path: Path) -> Any:
     return json.loads(Path(path).read_text())
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"{type(value).__name__} is not JSON")
 
 
 def save_acquisition(root: Path, acq: Acquisition) -> Path:

@@ -29,6 +29,7 @@ import numpy as np
 
 from spinal.device_sim.episode import run_episode
 from spinal.policies.tile_q import spherical_state
+from spinal.rt import strict_json
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_stiffness import plant_for
 from spinal.tools.train.backends import Backend
@@ -124,7 +125,7 @@ class Memory:
         }
 
     def save(self, path: Path) -> None:
-        path.write_text(json.dumps(self.as_dict(), indent=1) + "\n")
+        strict_json.write(path, self.as_dict())
 
     @staticmethod
     def load(path: Path) -> Memory:

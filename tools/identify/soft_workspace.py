@@ -16,7 +16,6 @@ Two sources, labelled in every output:
 from __future__ import annotations
 
 import itertools
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -27,6 +26,7 @@ import numpy as np
 
 from spinal.device_sim.episode import run_episode
 from spinal.device_sim.rigs.soft_arm import workspace
+from spinal.rt import strict_json
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_stiffness import plant_for
 from spinal.tools.train.backends import Backend
@@ -161,7 +161,7 @@ class Workspace:
         """`workspace.json` (summary) and `workspace.csv` (every point) in `out`."""
         out.mkdir(parents=True, exist_ok=True)
         js, csv = out / "workspace.json", out / "workspace.csv"
-        js.write_text(json.dumps(self.summary(), indent=1) + "\n")
+        strict_json.write(js, self.summary())
         table = np.column_stack([self.servo_deg, self.pressure_bar, self.tip_mm])
         header = "T1_deg,T2_deg,T3_deg,P1_bar,P2_bar,P3_bar,x_mm,y_mm,z_mm"
         np.savetxt(csv, table, delimiter=",", header=header, comments="", fmt="%.4f")

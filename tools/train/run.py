@@ -3,7 +3,6 @@ provenance, the learning curve, the before/after rollouts and a JSON summary."""
 
 from __future__ import annotations
 
-import json
 import os
 import resource
 import time
@@ -16,6 +15,7 @@ import numpy as np
 
 from spinal.policies import dmp, schedule, synergy
 from spinal.policies.bundle import atomic_write, pack_bundle
+from spinal.rt import strict_json
 from spinal.tools.train import finger_rollout, pi2, pi2_dmp
 from spinal.tools.train.backends import make_backend
 from spinal.tools.train.experiments import Setup
@@ -220,7 +220,7 @@ def write_outputs(report: RunReport, out: Path) -> dict[str, Path]:
     np.savez_compressed(out / "rollouts.npz", **_traces(first, "before"), **_traces(last, "after"))
     paths["traces"] = out / "rollouts.npz"
     doc["files"] = {k: str(v.name) for k, v in paths.items()}
-    paths["summary"].write_text(json.dumps(doc, indent=1))
+    strict_json.write(paths["summary"], doc)
     return paths
 
 

@@ -300,6 +300,16 @@ class FingerRig:
         if self.task_board is not None:
             self.task_board.tick(now)
 
+    @property
+    def broadcast_hz(self) -> float:
+        """The fastest rate a board broadcasts unasked (encoder, heartbeat, Iq, switch): what an idle
+        bench must still step at, or a listen-only tool sees the wrong rate."""
+        c = self.config.board
+        periods = [c.encoder_period_s, c.heartbeat_period_s, c.iq_period_s]
+        if self.task_board is not None:
+            periods.append(self.config.switch_period_s)
+        return max(1.0 / p for p in periods if p > 0)
+
     def close(self) -> None:
         for bus in self.buses.values():
             bus.shutdown()
