@@ -61,7 +61,17 @@ class ShadowRun:
         self.ticks += 1
 
     def report(self) -> dict[str, Any]:
-        n = max(self.ticks, 1)
+        """The divergence so far; with no tick compared (the rig not RUNNING) its figures are None, not a
+        0.0 that would read as identical."""
+        if self.ticks == 0:
+            return {
+                **self.loaded.describe(),
+                "ticks_compared": 0,
+                "mean_abs_diff": None,
+                "max_abs_diff": None,
+                "per_action_max_abs_diff": {name: None for name, _ in self.actions},
+            }
+        n = self.ticks
         return {
             **self.loaded.describe(),
             "ticks_compared": self.ticks,

@@ -129,3 +129,29 @@ def test_an_idle_emulated_odrive_broadcasts_at_its_configured_rate() -> None:
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_a_shadow_that_compared_nothing_says_so(finger_config) -> None:  # type: ignore[no-untyped-def]
+    """Started while the rig is SAFE, a shadow compares no tick: its report has no divergence figures
+    (not 0.0, which reads as identical) and `spinal status` says nothing was compared."""
+    import io
+
+    from bundles import variant
+    from rich.console import Console
+
+    from spinal.firmware_host.policy_loader import load_policy
+    from spinal.firmware_host.shadow import ShadowRun
+    from spinal.tools.status_view import render
+
+    spec = finger_config.rig()
+    shadow = ShadowRun(load_policy(variant(400.0, name="candidate"), finger_config), spec.signals().actuated_spec)
+    report = shadow.report()
+    assert report["ticks_compared"] == 0
+    assert report["mean_abs_diff"] is None and report["max_abs_diff"] is None
+    assert set(report["per_action_max_abs_diff"].values()) == {None}
+    strict_loads(strict_json.dumps(report))
+    console = Console(record=True, width=120, file=io.StringIO())
+    console.print(render({"state": "SAFE", "shadow": report}))
+    text = console.export_text()
+    assert "nothing compared" in text, text
+    assert "0.0" not in text and "divergence mean" not in text, text

@@ -13,14 +13,18 @@ from pathlib import Path
 from typing import Any
 
 from spinal.rt import strict_json
+from spinal.tools.paths import CONFIGS
+from spinal.tools.progress import Progress
 from spinal.tools.subcommands import group
 
 DEFAULT_OUT = Path("out/soft")
 PARTS = ("memory", "stiffness", "workspace")
+QUICK_LEVELS = 3  # the default workspace grid: 3^6 = 729 points, its extent in minutes
+FULL_LEVELS = 6  # seed 002 V-A's grid, 6^6 = 46,656 points
 
 
 def _common(p: argparse.ArgumentParser, out: Path = DEFAULT_OUT) -> None:
-    p.add_argument("--config", default="configs/soft.toml", help="the soft arm's daemon config")
+    p.add_argument("--config", default=str(CONFIGS / "soft.toml"), help="the soft arm's daemon config")
     p.add_argument("--out", type=Path, default=out, help="directory for the files written")
     p.add_argument(
         "--backend", choices=("local", "process", "ray"), default="local", help="where rollouts run"
@@ -38,39 +42,18 @@ def _backend(args: argparse.Namespace) -> Any:
 
 
 class _Bar:
-    """A rich progress bar on stderr, or nothing with --quiet."""
+    """One stage's progress (tools/progress.py): a bar on a terminal, else a line every few seconds, and
+    the same lines in `log`; nothing on stderr with --quiet."""
 
-    def __init__(self, description: str, total: int, quiet: bool = False) -> None:
-        self._bar = None
-        if quiet:
-            return
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        self._bar = Progress(
-            "[bold]{task.description}",
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=Console(stderr=True),
-        )
-        self._bar.start()
-        self._task = self._bar.add_task(description, total=total)
+    def __init__(self, description: str, total: int, quiet: bool = False, log: Path | None = None) -> None:
+        self._progress = Progress(log, quiet).start()
+        self._task = self._progress.add_task(description, total)
 
     def advance(self, n: int) -> None:
-        if self._bar is not None:
-            self._bar.update(self._task, advance=n)
+        self._progress.advance(self._task, n)
 
     def close(self) -> None:
-        if self._bar is not None:
-            self._bar.stop()
+        self._progress.stop()
 
 
 def _write_json(path: Path, doc: Any) -> Path:
@@ -90,7 +73,7 @@ def cmd_identify_soft(args: argparse.Namespace) -> int:
     with _backend(args) as backend:
         memory = None
         if "memory" in parts:
-            bar = _Bar(f"memory ({args.source})", 250, args.quiet)
+            bar = _Bar(f"memory ({args.source})", 250, args.quiet, out / "progress.log")
             try:
                 memory = soft_memory.collect(backend, args.source, args.config, args.seed, bar.advance)
             finally:
@@ -106,7 +89,7 @@ def cmd_identify_soft(args: argparse.Namespace) -> int:
                 [float(v) for v in args.pressures.split(",")],
                 args.axes.split(","),
             )
-            bar = _Bar("stiffness (plant)", len(tasks), args.quiet)
+            bar = _Bar("stiffness (plant)", len(tasks), args.quiet, out / "progress.log")
             try:
                 curves = soft_stiffness.characterise(backend, tasks, bar.advance)
             finally:
@@ -128,13 +111,13 @@ def cmd_identify_soft(args: argparse.Namespace) -> int:
         if "workspace" in parts:
             settings = soft_workspace.GridSettings(
                 source=args.source,
-                levels=args.levels,
+                levels=args.levels or (FULL_LEVELS if args.full else QUICK_LEVELS),
                 stretches=args.stretches,
                 hold_s=args.hold_s,
                 limit=args.limit,
             )
             n = len(soft_workspace.grid(settings)[0])
-            bar = _Bar(f"workspace ({args.source})", n, args.quiet)
+            bar = _Bar(f"workspace ({args.source})", n, args.quiet, out / "progress.log")
             try:
                 ws = soft_workspace.identify(settings, backend, args.config, args.seed, bar.advance)
             finally:
@@ -164,8 +147,11 @@ def add_identify_soft(sub: Any) -> None:
         "the servo at 50° and the 125 pressure combinations, each held then pushed by the probe (tip and "
         "axial stiffness, the table SARSA learns on). stiffness: force-displacement curves per base "
         "configuration, releases 30° and 50°, 0.9-1.7 bar, axial and lateral (on the plant). workspace: "
-        "the 6^6 = 46,656-point actuation grid walked in snake order. --source daemon goes through the "
-        "daemon and the wire in lockstep; --source plant is MuJoCo alone (a quick look).",
+        "the actuation grid walked in snake order. By default the quick version, what a user wants first: "
+        "the memory, the curves and a 3^6 = 729-point workspace grid (minutes on one core); --full walks the "
+        "paper's 6^6 = 46,656-point grid (hours on one process: use --backend process or ray). --source "
+        "daemon goes through the daemon and the wire in lockstep; --source plant is MuJoCo alone (a quick "
+        "look). Progress (stage, points done, rate, time left) goes to stderr and DIR/progress.log.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("part", nargs="?", choices=(*PARTS, "all"), default="all", help="what to identify")
@@ -181,12 +167,22 @@ def add_identify_soft(sub: Any) -> None:
     p.add_argument(
         "--hold-s", type=float, default=0.5, help="workspace via the daemon: hold per point (2 Hz)"
     )
-    p.add_argument("--levels", type=int, default=6, help="workspace: values per actuator")
+    p.add_argument(
+        "--full", action="store_true", help="workspace: the paper's 6^6 = 46,656-point grid (hours)"
+    )
+    p.add_argument(
+        "--levels",
+        type=int,
+        default=None,
+        help=f"workspace: values per actuator (unset: {QUICK_LEVELS}, or {FULL_LEVELS} with --full)",
+    )
     p.add_argument(
         "--stretches", type=int, default=96, help="workspace: contiguous tasks the walk is cut into"
     )
     p.add_argument("--limit", type=int, default=None, help="workspace: only the first N points of the walk")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--quiet", action="store_true", help="no progress on stderr (progress.log in --out has it)"
+    )
     p.set_defaults(func=cmd_identify_soft)
 
 
@@ -212,9 +208,9 @@ def _memory(args: argparse.Namespace, backend: Any) -> Any:
     if path.exists():
         return soft_memory.Memory.load(path)
     print(f"{path} not found: collecting the memory through the daemon", file=sys.stderr)
-    bar = _Bar("memory (daemon)", 250, args.quiet)
+    bar = _Bar("memory (daemon)", 250, args.quiet, Path(args.out) / "progress.log")
     try:
-        memory = soft_memory.collect(backend, "daemon", args.config)
+        memory = soft_memory.collect(backend, "daemon", args.config, progress=bar.advance)
     finally:
         bar.close()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -336,7 +332,9 @@ def add_train_sarsa(sub: Any) -> None:
     )
     p.add_argument("--token-file", default=None, help="control token for --upload")
     p.add_argument("--activate", action="store_true", help="with --upload: activate it at a tick boundary")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--quiet", action="store_true", help="no progress on stderr (progress.log in --out has it)"
+    )
     p.set_defaults(func=cmd_train_sarsa)
 
 
@@ -361,7 +359,7 @@ def cmd_evaluate_soft(args: argparse.Namespace) -> int:
     with _backend(args) as backend:
         memory = _memory(args, backend)
         n = len(evaluation.cases(memory, settings))
-        bar = _Bar("evaluation (daemon)", n, args.quiet)
+        bar = _Bar("evaluation (daemon)", n, args.quiet, Path(args.out) / "progress.log")
         try:
             report = evaluation.evaluate(memory, settings, backend, args.config, bar.advance)
         finally:
@@ -370,9 +368,42 @@ def cmd_evaluate_soft(args: argparse.Namespace) -> int:
     written = [evaluation.save(report, out), *soft_plots.figure9(report, memory, out)]
     for path in written:
         print(f"wrote {path}")
-    for row in report["table"]:
-        print(strict_json.dumps(row))
+    print(format_table(report["table"]))
     return 0
+
+
+# (heading, row key, format) of `evaluate soft`'s table; evaluation.json has every figure in full
+TABLE_COLUMNS = (
+    ("target", "target", "{}"),
+    ("variant", "variant", "{}"),
+    ("config", "config", "{}"),
+    ("S target N/cm", "target_stiffness_n_per_cm", "{:.2f}"),
+    ("solved", None, ""),
+    ("reach error mm", "reach_error_mm", "{:.2f}"),
+    ("S error N/cm", "stiffness_error_n_per_cm", "{:+.3f}"),
+    ("time to solution s", "rig_time_to_solution_s", "{:.2f}"),
+    ("learning s", "learning_wall_s", "{:.2f}"),
+    ("first goal episode", "first_goal_episode", "{:.0f}"),
+)
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """The evaluation's rows as an aligned text table (– where no run gave the figure)."""
+    cells = [[heading for heading, _, _ in TABLE_COLUMNS]]
+    for row in rows:
+        line = []
+        for _, key, fmt in TABLE_COLUMNS:
+            if key is None:
+                line.append(f"{row['solved']}/{row['runs']}")
+            else:
+                line.append("–" if row[key] is None else fmt.format(row[key]))
+        cells.append(line)
+    widths = [max(len(r[k]) for r in cells) for k in range(len(TABLE_COLUMNS))]
+    text = []
+    for r in cells:  # the three names left-aligned, the figures right-aligned
+        pairs = enumerate(zip(r, widths, strict=True))
+        text.append("  ".join(c.ljust(w) if k < 3 else c.rjust(w) for k, (c, w) in pairs))
+    return "\n".join(text)
 
 
 def add_evaluate_soft(sub: Any) -> None:
@@ -396,7 +427,9 @@ def add_evaluate_soft(sub: Any) -> None:
     p.add_argument("--episodes", type=int, default=300, help="learning episodes per run")
     p.add_argument("--trials", type=int, default=20, help="steps per episode (and the executor's decisions)")
     p.add_argument("--no-position-only", action="store_true", help="skip the position-only variant")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--quiet", action="store_true", help="no progress on stderr (progress.log in --out has it)"
+    )
     p.set_defaults(func=cmd_evaluate_soft)
 
 

@@ -145,6 +145,13 @@ def _policy_table(status: dict[str, Any]) -> Table:
 def _divergence(shadow: dict[str, Any]) -> Group:
     """How far the shadow's outputs are from the active policy's (each action in its own unit): the
     figure that decides promotion."""
+    if shadow.get("ticks_compared") == 0:
+        return Group(
+            Text.assemble(
+                ("shadow divergence ", "dim"),
+                "nothing compared yet (a shadow is compared only while the rig is RUNNING)",
+            )
+        )
     per_action = shadow.get("per_action_max_abs_diff")
     names = [str(name) for name in per_action] if isinstance(per_action, dict) else []
     # Actions are named `FDP.current_mA` and so on: show the shared signal once, not on every column.

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from spinal.tools.paths import DOCS
 from spinal.tools.train_plots import plot_learning, plot_rollouts
 
 EXPERIMENTS = {"pi2-exp1": "1: gains", "pi2-exp2": "2: gains + references", "pi2-exp3": "3: + spring"}
@@ -95,7 +96,7 @@ def table(runs: list[dict[str, Any]]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", type=Path, help="folder holding one folder per training run")
-    ap.add_argument("--img", type=Path, default=Path("docs/img"))
+    ap.add_argument("--img", type=Path, default=DOCS / "img")
     args = ap.parse_args()
     runs = load_runs(args.runs)
     for path in figures(runs, args.img):

@@ -1,4 +1,4 @@
-"""What the FES commands share: their common options, a progress bar on stderr, and `--upload`.
+"""What the FES commands share: their common options, progress on stderr and in a log, and `--upload`.
 
 Only argparse at import: the commands import the training stack when they run, so `spinal run` and
 `spinal --help` never load torch."""
@@ -6,11 +6,12 @@ Only argparse at import: the commands import the training stack when they run, s
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from spinal.tools.paths import CONFIGS
+from spinal.tools.progress import Progress
 
 SUBJECTS = tuple(range(1, 8))
 
@@ -26,7 +27,7 @@ def add_common(p: argparse.ArgumentParser, out_default: str, subjects_help: str)
     )
     p.add_argument("--seed", type=int, default=0, help="the run's seed: the same seed gives the same files")
     p.add_argument("--out", default=out_default, metavar="DIR", help="directory the results are written to")
-    p.add_argument("--config", default="configs/fes.toml", help="the FES rig's daemon config")
+    p.add_argument("--config", default=str(CONFIGS / "fes.toml"), help="the FES rig's daemon config")
 
 
 def add_upload(p: argparse.ArgumentParser) -> None:
@@ -43,22 +44,10 @@ def subjects(args: argparse.Namespace) -> list[int]:
     return sorted(set(args.subject)) if args.subject else list(SUBJECTS)
 
 
-@contextlib.contextmanager
-def progress_bar() -> Iterator[Any]:
-    """A rich progress bar on stderr (stdout stays for what a script reads)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=Console(stderr=True),
-        transient=False,
-    )
-    with bar:
-        yield bar
+def progress_bar(log: Path | None = None) -> Progress:
+    """Progress on stderr (stdout stays for what a script reads): a bar on a terminal, plain lines
+    elsewhere, and the same lines in `log` (appended), e.g. DIR/progress.log."""
+    return Progress(log, unit="")
 
 
 def upload(paths: list[Path], args: argparse.Namespace) -> list[dict[str, Any]]:

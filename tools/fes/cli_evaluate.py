@@ -32,7 +32,12 @@ def add_evaluate_parser(sub: Any) -> None:
     )
     p.add_argument("--task", action="append", metavar="NAME", help="only this task (repeatable)")
     p.add_argument("--level", action="append", choices=["low", "high"], help="only this target (repeatable)")
-    p.add_argument("--repetitions", type=int, default=10, help="repetitions per task and controller")
+    p.add_argument(
+        "--repetitions",
+        type=at_least_two,
+        default=10,
+        help="repetitions per task and controller, at least 2 (d of Eq. 12 compares them)",
+    )
     p.add_argument("--controller", action="append", choices=["RL", "PID"], help="only this controller")
     p.add_argument("--doc", metavar="MD", help="also write the results page here (e.g. docs/results-fes.md)")
     p.add_argument(
@@ -41,6 +46,13 @@ def add_evaluate_parser(sub: Any) -> None:
         help="with --doc: write the figures here (default: beside --doc under img/)",
     )
     p.set_defaults(func=cmd_evaluate_fes)
+
+
+def at_least_two(text: str) -> int:
+    n = int(text)
+    if n < 2:
+        raise argparse.ArgumentTypeError(f"{n}: at least 2 (the dissimilarity d compares repetitions)")
+    return n
 
 
 def cmd_evaluate_fes(args: argparse.Namespace) -> int:
@@ -56,27 +68,28 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
     policies = Path(args.policies)
     prefix = {"RL": "fes_ppo", "PID": "fes_pid"}
     config = base_config(args.config)
-    missing = [
-        f"{prefix[c]}_{t.name}.spol"
-        for t in tasks
-        for c in controllers
-        if not (policies / f"{prefix[c]}_{t.name}.spol").is_file()
-    ]
-    if missing:
-        print(f"spinal evaluate fes: missing in {policies}: {', '.join(missing)}", file=sys.stderr)
+    pairs = [(t, c) for t in tasks for c in controllers]
+    missing = [(t, c) for t, c in pairs if not (policies / f"{prefix[c]}_{t.name}.spol").is_file()]
+    asked = bool(args.task or args.subject or args.level or args.controller)
+    if missing and (asked or len(missing) == len(pairs)):
+        names = ", ".join(f"{prefix[c]}_{t.name}.spol" for t, c in missing)
+        print(f"spinal evaluate fes: missing in {policies}: {names}", file=sys.stderr)
         return 2
+    if missing:  # nothing named on the command line: evaluate the policy files there are
+        pairs = [p for p in pairs if p not in missing]
+        found = ", ".join(f"{t.name} {c}" for t, c in pairs)
+        print(f"spinal evaluate fes: evaluating what {policies} has: {found}", file=sys.stderr)
     out = Path(args.out)
     results = []
-    with progress_bar() as bar:
-        total = len(tasks) * len(controllers) * args.repetitions
+    with progress_bar(out / "progress.log") as bar:
+        total = len(pairs) * args.repetitions
         progress = bar.add_task("repetitions", total=total)
-        for t in tasks:
-            for c in controllers:
-                data = (policies / f"{prefix[c]}_{t.name}.spol").read_bytes()
-                bar.update(progress, description=f"{t.name} {c}")
-                results.append(
-                    run_task(config, t, c, data, args.repetitions, args.seed, lambda: bar.advance(progress))
-                )
+        for t, c in pairs:
+            data = (policies / f"{prefix[c]}_{t.name}.spol").read_bytes()
+            bar.update(progress, description=f"{t.name} {c}")
+            results.append(
+                run_task(config, t, c, data, args.repetitions, args.seed, lambda: bar.advance(progress))
+            )
     trials = [tr for r in results for tr in r.trials]
     store.write_json(out / "trials.json", [tr.__dict__ for tr in trials])
     rows = [tr.as_row() for tr in trials]
@@ -88,7 +101,7 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "repetitions": args.repetitions,
         "per_task": report.per_subject(results),
-        "table_003": report.table_003(results) if len(controllers) == 2 else None,
+        "table_003": report.table_003(results) if {r.controller for r in results} == {"RL", "PID"} else None,
         "table_004": report.table_004(results),
     }
     store.write_json(out / "summary.json", summary)

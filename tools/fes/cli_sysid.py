@@ -48,7 +48,7 @@ def cmd_sysid_fes(args: argparse.Namespace) -> int:
     protocol = AcquisitionConfig(samples=args.samples, seed=args.seed)
     step = StepProbeConfig(width_us=args.step_width, repetitions=args.step_repetitions, seed=args.seed)
     summary: dict[str, Any] = {}
-    with progress_bar() as bar:
+    with progress_bar(root / "progress.log") as bar:
         for n in subjects(args):
             task = bar.add_task(f"S{n} acquisition", total=protocol.repetitions)
             acq = acquire(config, n, protocol, lambda done, total, t=task: bar.update(t, completed=done))

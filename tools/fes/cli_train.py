@@ -53,7 +53,8 @@ def cmd_train_ppo(args: argparse.Namespace) -> int:
         print(f"spinal train ppo: no surrogate ({exc}); run `spinal sysid fes` first", file=sys.stderr)
         return 2
     results = []
-    with progress_bar() as bar, make_backend(args.backend, args.workers, args.ray_address) as pool:
+    pool_cm = make_backend(args.backend, args.workers, args.ray_address)
+    with progress_bar(out / "progress.log") as bar, pool_cm as pool:
         task = bar.add_task(f"PPO on {args.backend} ({pool.workers} workers)", total=len(jobs))
         for at in range(0, len(jobs), pool.workers):  # a round of jobs per worker count, for the bar
             chunk = jobs[at : at + pool.workers]

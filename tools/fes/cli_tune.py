@@ -50,7 +50,7 @@ def cmd_tune_pid(args: argparse.Namespace) -> int:
     responses: dict[tuple[int, str], Any] = {}
     written = []
     out.mkdir(parents=True, exist_ok=True)
-    with progress_bar() as bar:
+    with progress_bar(out / "progress.log") as bar:
         task_bar = bar.add_task("PID", total=len(tasks))
         for t in tasks:
             key = (t.subject, t.agonist)

@@ -15,8 +15,9 @@ from typing import Any
 from spinal.device_sim.rigs.fes_elbow.subjects import SUBJECTS, Subject, subject_by_number
 from spinal.firmware_host.config import ControlConfig, DaemonConfig, load_config
 from spinal.firmware_host.rigs.fes_elbow.spec import FesSpec
+from spinal.tools.paths import CONFIGS
 
-DEFAULT_CONFIG = Path("configs") / "fes.toml"
+DEFAULT_CONFIG = CONFIGS / "fes.toml"
 SEED_003 = (1, 2, 3, 4, 5)
 SEED_004 = (6, 7)
 

@@ -20,8 +20,9 @@ from spinal.firmware_host.config import ControlConfig, DaemonConfig, load_config
 from spinal.firmware_host.rigs.soft_arm.spec import ACTIONS
 from spinal.firmware_host.supervisor import SafetyState
 from spinal.policies.setpoints import setpoints_bundle
+from spinal.tools.paths import CONFIGS
 
-DEFAULT_CONFIG = Path("configs/soft.toml")
+DEFAULT_CONFIG = CONFIGS / "soft.toml"
 RATE_HZ = 50.0
 ARMING_MARGIN_S = 1.0  # the loop's warm-up and the start-up sequence come before the policy's tick 0
 
