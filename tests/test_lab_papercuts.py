@@ -144,7 +144,9 @@ def test_a_shadow_that_compared_nothing_says_so(finger_config) -> None:  # type:
     from spinal.tools.status_view import render
 
     spec = finger_config.rig()
-    shadow = ShadowRun(load_policy(variant(400.0, name="candidate"), finger_config), spec.signals().actuated_spec)
+    shadow = ShadowRun(
+        load_policy(variant(400.0, name="candidate"), finger_config), spec.signals().actuated_spec
+    )
     report = shadow.report()
     assert report["ticks_compared"] == 0
     assert report["mean_abs_diff"] is None and report["max_abs_diff"] is None
@@ -155,3 +157,19 @@ def test_a_shadow_that_compared_nothing_says_so(finger_config) -> None:  # type:
     text = console.export_text()
     assert "nothing compared" in text, text
     assert "0.0" not in text and "divergence mean" not in text, text
+
+
+def test_the_fes_summary_names_its_frame_counts_readably() -> None:
+    """The text summary's `frames` lines: a line per device, names and counts, never a Python dict."""
+    out = subprocess.run(
+        [sys.executable, "-m", "spinal", "run", str(ROOT / "configs" / "fes.toml"), "--lockstep",
+         "--duration", "1"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    at = next(k for k, line in enumerate(lines) if line.strip().startswith("frames"))
+    block = lines[at : at + 3]
+    assert block[1].split()[0] == "stimulator" and block[2].split()[0] == "exoskeleton", block
+    assert "pulses (triceps" in block[1] and "science mode 4.0.0" in block[1], block
+    assert not any(c in line for line in block for c in "{}'"), block

@@ -53,12 +53,15 @@ def _rig_lines(name: str, r: dict[str, Any]) -> list[str]:
     for f in r.get("faults_after_shutdown") or []:
         lines.append(f"      t={f['t_s']:8.3f} s  after shutdown, not latched: {f['cause']}")
     f = r["frames"]
-    faults = {k: v for k, v in f.items() if k not in ("decoded", "total_errors") and v}
-    why = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in faults.items())
+    faults = {k: v for k, v in f.items() if k not in ("decoded", "total_errors") and not isinstance(v, dict)}
+    why = _counts(faults)
     lines.append(
         f"    frames       decoded {f.get('decoded', 0)}, dropped malformed {f.get('total_errors', 0)}"
         + (f" ({why})" if why else "")
     )
+    for device, counts in f.items():  # a rig with several devices (FES: stimulator, exoskeleton)
+        if isinstance(counts, dict):
+            lines.append(f"      {device:<12} {_counts(counts) or 'nothing counted'}")
     tele = r["telemetry"]
     where = f", written to {tele['path']}" if tele["path"] else ", kept in memory (no --telemetry file)"
     sha = r.get("telemetry_sha256") or ""
@@ -125,3 +128,21 @@ def format_summary(s: dict[str, Any]) -> str:
     for f in s.get("write_failures") or []:
         lines.append(_failure_line(f))
     return "\n".join(lines)
+
+
+def _counts(counts: dict[str, Any]) -> str:
+    """`name value, group (name value, ...)` for what is not zero or empty: a readable line, not a dict."""
+    parts = []
+    for key, value in counts.items():
+        name = key.replace("_", " ")
+        if isinstance(value, dict):
+            inner = _counts(value)
+            if inner:
+                parts.append(f"{name} ({inner})")
+        elif isinstance(value, list):
+            if value:
+                items = (f"({_counts(v)})" if isinstance(v, dict) else str(v) for v in value)
+                parts.append(f"{name} {', '.join(items)}")
+        elif value not in (0, None, ""):
+            parts.append(f"{name} {value}")
+    return ", ".join(parts)
