@@ -25,6 +25,7 @@ class _Stage:
     started: float = field(default_factory=time.monotonic)
     completed: float = 0.0
     last_line: float = 0.0
+    note: str = ""  # the latest figures the work reports, e.g. a trainer's cost
 
 
 def describe(stage: _Stage, now: float) -> str:
@@ -34,10 +35,10 @@ def describe(stage: _Stage, now: float) -> str:
     done = f"{stage.completed:g}" + (f"/{stage.total:g}" if stage.total is not None else "")
     text = f"{stage.description}: {done} {stage.unit}, {rate:.3g} {stage.unit}/s, {_duration(elapsed)} so far"
     if stage.total is not None and stage.completed >= stage.total:
-        return text + ", done"
-    if stage.total is not None and rate > 0:
+        text += ", done"
+    elif stage.total is not None and rate > 0:
         text += f", {_duration((stage.total - stage.completed) / rate)} left"
-    return text
+    return f"{text}; {stage.note}" if stage.note else text
 
 
 def _duration(seconds: float) -> str:
@@ -95,7 +96,7 @@ class Progress:
         key = len(self._stages)
         self._stages[key] = _Stage(description, total, unit or self._unit)
         if self._bar is not None:
-            self._bar_ids[key] = self._bar.add_task(description, total=total)
+            self._bar_ids[key] = self._bar.add_task(description, total=total, note="")
         return key
 
     def update(
@@ -106,8 +107,11 @@ class Progress:
         completed: float | None = None,
         advance: float | None = None,
         total: float | None = None,
+        note: str | None = None,
     ) -> None:
         stage = self._stages[task]
+        if note is not None:
+            stage.note = note
         now = time.monotonic()
         if description is not None and description != stage.description:
             self._line(stage, now, force=True)  # where the last stage under this name ended
@@ -121,7 +125,11 @@ class Progress:
         if self._bar is not None:
             bar_task = self._bar_ids[task]
             self._bar.update(
-                bar_task, description=stage.description, completed=stage.completed, total=stage.total
+                bar_task,
+                description=stage.description,
+                completed=stage.completed,
+                total=stage.total,
+                note=stage.note,
             )
         self._line(stage, now)
 
@@ -170,6 +178,7 @@ def _rich_bar(stream: TextIO) -> Any:
         Rate(),
         TimeElapsedColumn(),
         TimeRemainingColumn(),
+        TextColumn("{task.fields[note]}"),
         console=Console(file=stream),
         transient=False,
     )

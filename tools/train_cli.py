@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from spinal.rt import strict_json
+from spinal.tools.progress import Progress
 from spinal.tools.subcommands import group
 
 
@@ -39,32 +40,24 @@ def _setup(args: argparse.Namespace) -> Any:
     )
 
 
-def _progress(trials: int, name: str):  # type: ignore[no-untyped-def]
-    """A rich bar on stderr with the latest trial's mean rollout cost and the last noise-free cost."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    bar = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("cost {task.fields[cost]}"),
-        TextColumn("noise-free {task.fields[evaluated]}"),
-        TimeElapsedColumn(),
-        console=Console(stderr=True),
-    )
-    task = bar.add_task(name, total=trials, cost="-", evaluated="-")
+def _progress(trials: int, name: str, log: Path) -> tuple[Progress, Any]:
+    """Trials done, rate and time left with the latest trial's mean rollout cost and the last noise-free
+    cost: on stderr (a bar on a terminal) and in `log`."""
+    progress = Progress(log, unit="trials")
     first: list[float] = []
+    task: list[int] = []
 
     def on_trial(p: Any) -> None:
-        fields: dict[str, str] = {"cost": f"{sum(p.rollout_costs) / len(p.rollout_costs):.4g}"}
+        if not task:
+            task.append(progress.add_task(name, trials))
+        note = f"cost {sum(p.rollout_costs) / len(p.rollout_costs):.4g}"
         if p.evaluation is not None:
             if not first:
                 first.append(p.evaluation.mean)
-            fields["evaluated"] = f"{p.evaluation.mean:.4g} ({p.evaluation.mean / first[0]:.3f} of initial)"
-        bar.update(task, advance=1, **fields)
+            note += f", noise-free {p.evaluation.mean:.4g} ({p.evaluation.mean / first[0]:.3f} of initial)"
+        progress.update(task[0], advance=1, note=note)
 
-    return bar, on_trial
+    return progress, on_trial
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -79,7 +72,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"spinal train: {exc}", file=sys.stderr)
         return 2
-    bar, on_trial = _progress(args.trials, setup.name)
+    bar, on_trial = _progress(args.trials, setup.name, Path(args.out) / "progress.log")
     try:
         with bar:
             report = train(setup, args.backend, args.workers, args.address, on_trial)
