@@ -364,7 +364,7 @@ def test_documented_command_runs(command: Command, scratch: Scratch) -> None:
         if line.startswith("spinal upload"):
             scratch.sha = re.search(r"\b[0-9a-f]{64}\b", out.stdout + out.stderr).group(0)  # type: ignore[union-attr]
     if key in CHECKS:
-        CHECKS[key](scratch)
+        CHECKS[key](scratch, out.stdout)
 
 
 def _umask() -> int:
@@ -386,8 +386,26 @@ def fes_chain_evaluated_what_it_made(scratch: Scratch) -> None:
         assert path.stat().st_mode & 0o777 == 0o644 & ~_umask(), path
 
 
-# What a line's output must show besides a clean exit.
-CHECKS = {"spinal evaluate fes": fes_chain_evaluated_what_it_made}
+def training_logged_its_progress(scratch: Scratch) -> None:
+    """Trainers leave their progress in a log file beside their results, not only on a terminal."""
+    pi2 = (scratch.tmp / "out" / "train" / "pi2" / "progress.log").read_text()
+    assert re.search(r"2/2 trials, .* trials/s, .*done; cost ", pi2), pi2
+    ppo = (scratch.tmp / "out" / "fes" / "policies" / "progress.log").read_text()
+    assert "PPO on local" in ppo and "1/1" in ppo, ppo
+
+
+def soft_evaluation_printed_a_table(scratch: Scratch, stdout: str) -> None:
+    lines = stdout.strip().splitlines()
+    header = next(k for k, line in enumerate(lines) if line.startswith("target  variant"))
+    assert len(lines) > header + 1 and not any(line.lstrip().startswith("{") for line in lines), stdout
+
+
+# What a line's output must show besides a clean exit (each gets the scratch folder and the last stdout).
+CHECKS = {
+    "spinal evaluate fes": lambda s, _: fes_chain_evaluated_what_it_made(s),
+    "spinal train ppo --task s1-high": lambda s, _: training_logged_its_progress(s),
+    "spinal evaluate soft": soft_evaluation_printed_a_table,
+}
 
 
 def test_make_targets_exist() -> None:
