@@ -150,7 +150,8 @@ SUBSTITUTE: dict[str, list[str]] = {
         "spinal train ppo --task s1-high", "--iterations 1 --backend local"
     ),
     "spinal evaluate fes": plus("spinal evaluate fes", "--repetitions 2"),
-    "spinal identify soft": plus("spinal identify soft", "--quiet"),
+    # MuJoCo alone and a 2^6 grid: the daemon's path is walked by evaluate soft below
+    "spinal identify soft": plus("spinal identify soft", "--source plant --levels 2 --quiet"),
     "spinal train sarsa --target X,Y,Z --stiffness S": ["spinal train sarsa {target} --episodes 30 --quiet"],
     "spinal evaluate soft": plus("spinal evaluate soft", SOFT_EVAL_SMALL),
     # vcan0 needs root (the README says how): the same replay onto python-can's virtual bus

@@ -173,3 +173,22 @@ def test_the_fes_summary_names_its_frame_counts_readably() -> None:
     assert block[1].split()[0] == "stimulator" and block[2].split()[0] == "exoskeleton", block
     assert "pulses (triceps" in block[1] and "science mode 4.0.0" in block[1], block
     assert not any(c in line for line in block for c in "{}'"), block
+
+
+def test_evaluate_fes_refuses_in_one_line_what_it_cannot_evaluate(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """With nothing named it evaluates the policy files there are (tests/test_docs_commands.py runs the
+    README chain); with no file at all, or a named task's file missing, it says which, in one line."""
+    from spinal.tools.cli import main
+
+    empty = tmp_path / "policies"
+    empty.mkdir()
+    assert main(["evaluate", "fes", "--policies", str(empty), "--out", str(tmp_path / "e")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"spinal evaluate fes: missing in {empty}: fes_ppo_s1-low.spol") and "\n" not in err
+    (empty / "fes_pid_s1-high.spol").write_bytes(b"")  # present: the refusal names only the PPO file
+    argv = ["evaluate", "fes", "--policies", str(empty), "--task", "s1-high", "--out", str(tmp_path / "e")]
+    assert main(argv) == 2
+    assert capsys.readouterr().err.strip() == f"spinal evaluate fes: missing in {empty}: fes_ppo_s1-high.spol"
+    assert not (tmp_path / "e").exists()
