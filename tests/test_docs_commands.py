@@ -219,13 +219,14 @@ def test_hardware_lines_parse(command: Command) -> None:
     assert callable(getattr(args, "func", None)), command.text
 
 
-# The finger's timing limits relaxed for the live daemon (as tests/conftest.py's live_config does): the
-# commands are under test here, not a loaded machine's stalls.
+# The finger's timing limits widened for the live daemon (tests/test_bench_slcan.py's BENCH_TIMING): the
+# commands are under test here, not a loaded machine's stalls, which the supervisor rightly answers.
 LIVE_TIMING = {
-    "encoder_max_age_periods": "4000.0",
-    "heartbeat_timeout_s": "3600.0",
-    "max_consecutive_misses": "100000",
+    "max_consecutive_misses": "1000",
+    "encoder_max_age_periods": "20.0",
+    "heartbeat_timeout_s": "1.0",
     "watchdog_timeout_s": "0.5",
+    "arming_timeout_s": "10.0",
 }
 
 
@@ -265,7 +266,7 @@ class Scratch:
         for key, value in LIVE_TIMING.items():
             text = re.sub(rf"^{key} = [^#\n]*", f"{key} = {value} ", text, flags=re.M)
         path = self.tmp / "live" / "finger.toml"
-        path.parent.mkdir()
+        path.parent.mkdir(exist_ok=True)
         path.write_text(text)
         self._start(["spinal", "run", str(path), "--duration", "0"])
         deadline = time.monotonic() + 120
@@ -275,6 +276,15 @@ class Scratch:
             time.sleep(0.2)
         self.live_config = path
         return path
+
+    def active_sha(self) -> str:
+        """The live daemon's active policy, as `control list` prints it."""
+        out = subprocess.run(
+            f"spinal control list --config {self.live()}", shell=True, cwd=self.tmp, env=self.env(),
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        active = json.loads(out.stdout)["active"]
+        return str(active["sha256"] if isinstance(active, dict) else active)
 
     def target(self) -> str:
         """A reachable target of the memory `identify soft` wrote: an entry other than the start."""
@@ -363,7 +373,7 @@ def test_documented_command_runs(command: Command, scratch: Scratch) -> None:
             for doc in out.stdout.strip().splitlines()[-1:]:
                 strict(doc)
         if line.startswith("spinal upload"):
-            scratch.sha = re.search(r"\b[0-9a-f]{64}\b", out.stdout + out.stderr).group(0)  # type: ignore[union-attr]
+            scratch.sha = scratch.active_sha()
     if key in CHECKS:
         CHECKS[key](scratch, out.stdout)
 

@@ -192,3 +192,18 @@ def test_evaluate_fes_refuses_in_one_line_what_it_cannot_evaluate(
     assert main(argv) == 2
     assert capsys.readouterr().err.strip() == f"spinal evaluate fes: missing in {empty}: fes_ppo_s1-high.spol"
     assert not (tmp_path / "e").exists()
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["sysid", "fes"], ["tune", "pid"], ["evaluate", "fes"], ["identify", "soft"], ["evaluate", "soft"]],
+)
+def test_a_host_tool_with_a_missing_config_says_so_in_one_line(argv: list[str], tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "spinal", *argv, "--config", "nope.toml", "--out", str(tmp_path / "o")],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert "Traceback" not in out.stderr, out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"spinal {' '.join(argv)}: config file not found: ") and "nope.toml" in last, last

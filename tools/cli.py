@@ -743,6 +743,14 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `spinal ... | head`: the reader left; say nothing more (Python's recipe)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_INTERNAL
+    except ValueError as exc:  # a host tool's config (trainers, evaluations): one line, not a traceback
+        from spinal.firmware_host.rig import ConfigError  # here: `spinal --help` stays light
+
+        if not isinstance(exc, ConfigError):
+            raise
+        words = [w for w in (sys.argv[1:] if argv is None else argv) if not w.startswith("-")][:2]
+        print(f"spinal {' '.join(words)}: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
 
 
 if __name__ == "__main__":

@@ -33,7 +33,8 @@ def describe(stage: _Stage, now: float) -> str:
     elapsed = max(now - stage.started, 1e-9)
     rate = stage.completed / elapsed
     done = f"{stage.completed:g}" + (f"/{stage.total:g}" if stage.total is not None else "")
-    text = f"{stage.description}: {done} {stage.unit}, {rate:.3g} {stage.unit}/s, {_duration(elapsed)} so far"
+    unit = f" {stage.unit}" if stage.unit else ""
+    text = f"{stage.description}: {done}{unit}, {rate:.3g}{unit}/s, {_duration(elapsed)} so far"
     if stage.total is not None and stage.completed >= stage.total:
         text += ", done"
     elif stage.total is not None and rate > 0:

@@ -120,6 +120,7 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
     if args.doc:
         doc = Path(args.doc)
         generated = report.markdown(results, os.path.relpath(images, doc.parent))
+        doc.parent.mkdir(parents=True, exist_ok=True)
         doc.write_text(report.splice(doc.read_text() if doc.is_file() else "", generated))
         print(f"wrote {doc}", file=sys.stderr)
     return 0
