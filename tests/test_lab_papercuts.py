@@ -123,9 +123,14 @@ def test_an_idle_emulated_odrive_broadcasts_at_its_configured_rate() -> None:
         assert proc.stdout is not None
         info = strict_loads(proc.stdout.readline())
         assert isinstance(info, dict)
-        rate = _encoder_rate(info["pty"], window_s=2.0)
-        # the bench's encoder_hz is 200; a loaded machine loses some, never down to the old 20 Hz
-        assert 100.0 < rate < 220.0, f"{rate:.0f} encoder frames/s while idle"
+        # The bench's encoder_hz is 200. A loaded machine delays the emulator's steps (a late step sends
+        # one estimate, not a backlog), so take the best of three windows; the old idle rate was 20 Hz.
+        rates = []
+        for _ in range(3):
+            rates.append(_encoder_rate(info["pty"], window_s=2.0))
+            if rates[-1] > 100.0:
+                break
+        assert 100.0 < max(rates) < 220.0, f"{rates} encoder frames/s while idle"
     finally:
         proc.terminate()
         proc.wait(timeout=10)
