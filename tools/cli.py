@@ -6,7 +6,6 @@ Imports are deferred to each subcommand so `spinal run` never loads the training
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import signal
@@ -14,6 +13,8 @@ import sys
 import tempfile
 from pathlib import Path
 from typing import Any
+
+from spinal.rt import strict_json
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -256,7 +257,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if view is not None:
         summary["view"] = view.url
     if args.json:
-        print(json.dumps(summary))
+        print(strict_json.dumps(summary))
     else:
         print(format_summary(summary))
     return run_exit_code(summary)
@@ -343,7 +344,7 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
             parent_pid=args.parent,
         )
         options.check()
-        return serve(config, options, lambda where: print(json.dumps(where), flush=True))
+        return serve(config, options, lambda where: print(strict_json.dumps(where), flush=True))
     except (ConfigError, ServeError, ValueError, OSError) as exc:
         print(f"spinal sim serve: {exc}", file=sys.stderr)
         return EXIT_REFUSED
@@ -361,7 +362,7 @@ def cmd_policy_inspect(args: argparse.Namespace) -> int:
         return 2
     doc = {"payload_sha256": bundle.payload_sha256, "payload_bytes": len(bundle.payload)}
     doc.update(bundle.manifest.as_dict())
-    print(json.dumps(doc, indent=2))
+    print(strict_json.dumps(doc, indent=2))
     return 0
 
 
@@ -514,7 +515,7 @@ def cmd_telemetry_info(args: argparse.Namespace) -> int:
         info = read(args.file).info()
     except ValueError as exc:
         return _fail("telemetry info", exc)
-    print(json.dumps(info, indent=1) if args.json else format_info(info))
+    print(strict_json.dumps(info, indent=1) if args.json else format_info(info))
     return EXIT_OK
 
 
@@ -820,6 +821,14 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `spinal ... | head`: the reader left; say nothing more (Python's recipe)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_INTERNAL
+    except ValueError as exc:  # a host tool's config (trainers, evaluations): one line, not a traceback
+        from spinal.firmware_host.rig import ConfigError  # here: `spinal --help` stays light
+
+        if not isinstance(exc, ConfigError):
+            raise
+        words = [w for w in (sys.argv[1:] if argv is None else argv) if not w.startswith("-")][:2]
+        print(f"spinal {' '.join(words)}: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
 
 
 if __name__ == "__main__":

@@ -11,9 +11,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from spinal.tools.paths import DOCS
 from spinal.tools.subcommands import group
-
-REPO = Path(__file__).resolve().parents[1]  # the checkout: its docs/ hold the pages and their records
 
 
 @dataclass(frozen=True)
@@ -103,8 +102,6 @@ def add_report_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[
         default=[],
         help=f"pages to write (default all: {', '.join(x.name for x in PAPERS)})",
     )
-    p.add_argument(
-        "--data", default=str(REPO / "docs" / "data"), help="the run records, one folder per paper"
-    )
-    p.add_argument("--out", default=str(REPO / "docs"), help="where the pages go (figures under OUT/img)")
+    p.add_argument("--data", default=str(DOCS / "data"), help="the run records, one folder per paper")
+    p.add_argument("--out", default=str(DOCS), help="where the pages go (figures under OUT/img)")
     p.set_defaults(func=cmd_report_papers)

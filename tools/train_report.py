@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from spinal.rt import strict_json
+from spinal.tools.paths import DOCS
 from spinal.tools.train_plots import plot_learning, plot_rollouts
 
 EXPERIMENTS = {1: "1: gains", 2: "2: gains + references", 3: "3: + spring"}
@@ -94,7 +96,7 @@ def collect(run_dirs: Iterable[Path], realtime: Iterable[Path], data: Path) -> l
             with np.load(folder / s["files"]["traces"]) as npz:
                 doc["traces"] = {tag: trace_doc(npz, tag) for tag in ("before", "best", "after")}
         path = runs / f"{key}-s{s['seed']}.json"
-        path.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
+        strict_json.write(path, doc, indent=None, compact=True)
         written.append(path)
     replays: dict[str, Any] = {"machine": [], "runs": {}}
     for source in realtime:  # one or more `bench.pi2_realtime --out` files, merged
@@ -103,10 +105,10 @@ def collect(run_dirs: Iterable[Path], realtime: Iterable[Path], data: Path) -> l
         replays["runs"].update(doc["runs"])
     if replays["runs"]:
         path = data / "realtime.json"
-        path.write_text(json.dumps(replays, indent=1) + "\n")
+        strict_json.write(path, replays)
         written.append(path)
     path = data / "emulator.json"
-    path.write_text(json.dumps(emulator_facts(), indent=1) + "\n")
+    strict_json.write(path, emulator_facts())
     written.append(path)
     return written
 
@@ -1302,10 +1304,10 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument(
         "--realtime", type=Path, nargs="*", default=[], help="the JSON files `bench.pi2_realtime --out` wrote"
     )
-    c.add_argument("--data", type=Path, default=Path("docs/data/pi2"))
+    c.add_argument("--data", type=Path, default=DOCS / "data" / "pi2")
     p = sub.add_parser("page", help="write the page (and its figures) from the collected JSON")
-    p.add_argument("--data", type=Path, default=Path("docs/data/pi2"))
-    p.add_argument("--out", type=Path, default=Path("docs/results-pi2.md"))
+    p.add_argument("--data", type=Path, default=DOCS / "data" / "pi2")
+    p.add_argument("--out", type=Path, default=DOCS / "results-pi2.md")
     p.add_argument("--img", type=Path, help="also draw the figures into this folder")
     args = ap.parse_args(argv)
     if args.command == "collect":

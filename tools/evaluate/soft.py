@@ -33,6 +33,7 @@ import numpy as np
 
 from spinal.device_sim.episode import run_episode
 from spinal.device_sim.rigs.soft_arm.plant import SPREAD, Build
+from spinal.rt import strict_json
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_memory import Memory
 from spinal.tools.learn.backends import Backend
@@ -379,5 +380,5 @@ def table(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def save(report: dict[str, Any], out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     path = out / "evaluation.json"
-    path.write_text(json.dumps(report, indent=1) + "\n")
+    strict_json.write(path, report)
     return path

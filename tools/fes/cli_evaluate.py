@@ -37,7 +37,12 @@ def add_evaluate_parser(sub: Any) -> None:
     )
     p.add_argument("--task", action="append", metavar="NAME", help="only this task (repeatable)")
     p.add_argument("--level", action="append", choices=["low", "high"], help="only this target (repeatable)")
-    p.add_argument("--repetitions", type=int, default=10, help="repetitions per task and controller")
+    p.add_argument(
+        "--repetitions",
+        type=at_least_two,
+        default=10,
+        help="repetitions per task and controller, at least 2 (d of Eq. 12 compares them)",
+    )
     p.add_argument("--controller", action="append", choices=["RL", "PID"], help="only this controller")
     p.add_argument("--rest", type=float, default=10.0, help="seconds between repetitions (the paper's 10)")
     p.add_argument("--recovery", type=float, default=300.0, help="seconds between blocks (the paper's 5 min)")
@@ -65,6 +70,13 @@ def add_evaluate_parser(sub: Any) -> None:
         help="where the figures go (default: beside --doc under img/, or DIR without --doc)",
     )
     p.set_defaults(func=cmd_evaluate_fes)
+
+
+def at_least_two(text: str) -> int:
+    n = int(text)
+    if n < 2:
+        raise argparse.ArgumentTypeError(f"{n}: at least 2 (the dissimilarity d compares repetitions)")
+    return n
 
 
 def _write_page(runs: list[Any], doc: Path | None, images: Path, reproducibility: Path | None) -> None:
@@ -110,27 +122,29 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
     config = fes_config(args, "evaluate fes")
     if config is None:
         return 2
-    missing = [
-        f"{prefix[c]}_{t.name}.spol"
-        for t in tasks
-        for c in controllers
-        if not (policies / f"{prefix[c]}_{t.name}.spol").is_file()
-    ]
-    if missing:
-        print(f"spinal evaluate fes: missing in {policies}: {', '.join(missing)}", file=sys.stderr)
+    pairs = [(t, c) for t in tasks for c in controllers]
+    missing = [(t, c) for t, c in pairs if not (policies / f"{prefix[c]}_{t.name}.spol").is_file()]
+    asked = bool(args.task or args.subject or args.level or args.controller)
+    if missing and (asked or len(missing) == len(pairs)):
+        names = ", ".join(f"{prefix[c]}_{t.name}.spol" for t, c in missing)
+        print(f"spinal evaluate fes: missing in {policies}: {names}", file=sys.stderr)
         return 2
+    if missing:  # nothing named on the command line: evaluate the policy files there are
+        pairs = [p for p in pairs if p not in missing]
+        found = ", ".join(f"{t.name} {c}" for t, c in pairs)
+        print(f"spinal evaluate fes: evaluating what {policies} has: {found}", file=sys.stderr)
     out = Path(args.out)
     protocol = Protocol(repetitions=args.repetitions, rest_s=args.rest, recovery_s=args.recovery)
     results = []
-    with progress_bar() as bar:
-        total = len(tasks) * len(controllers) * args.repetitions
+    with progress_bar(out / "progress.log") as bar:
+        total = len(pairs) * args.repetitions
         progress = bar.add_task("repetitions", total=total)
-        for n in sorted({t.subject for t in tasks}):
-            mine = {t.level: t for t in tasks if t.subject == n}
+        for n in sorted({t.subject for t, _ in pairs}):
+            mine = {t.level: t for t, _ in pairs if t.subject == n}
             files = {
-                (level, c): (policies / f"{prefix[c]}_{t.name}.spol").read_bytes()
-                for level, t in mine.items()
-                for c in controllers
+                (t.level, c): (policies / f"{prefix[c]}_{t.name}.spol").read_bytes()
+                for t, c in pairs
+                if t.subject == n
             }
             bar.update(progress, description=f"S{n} session")
             results += run_session(config, n, mine, files, protocol, args.seed, lambda: bar.advance(progress))
@@ -146,7 +160,7 @@ def cmd_evaluate_fes(args: argparse.Namespace) -> int:
         "repetitions": args.repetitions,
         "protocol": {"rest_s": args.rest, "recovery_s": args.recovery},
         "per_task": report.per_subject(results),
-        "table_003": report.table_003(results) if len(controllers) == 2 else None,
+        "table_003": report.table_003(results) if {r.controller for r in results} == {"RL", "PID"} else None,
         "table_004": report.table_004(results),
     }
     store.write_json(out / "summary.json", summary)

@@ -65,7 +65,7 @@ def cmd_sysid_fes(args: argparse.Namespace) -> int:
     rate = RateStepConfig(seed=args.seed)
     step = StepProbeConfig(width_us=args.step_width, repetitions=args.step_repetitions, seed=args.seed)
     summary: dict[str, Any] = {}
-    with progress_bar() as bar:
+    with progress_bar(root / "progress.log") as bar:
         for n in subjects(args):
             task = bar.add_task(f"S{n} acquisition", total=protocol.repetitions)
             acq = store.load_acquisition(root, n) if args.reuse else None

@@ -29,6 +29,7 @@ import numpy as np
 
 from spinal.device_sim.episode import run_episode
 from spinal.policies.tile_q import spherical_state
+from spinal.rt import strict_json
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_stiffness import plant_for
 from spinal.tools.learn.backends import Backend
@@ -126,7 +127,7 @@ class Memory:
 
     def save(self, path: Path, check: dict[str, Any] | None = None) -> None:
         """The table as JSON; `check` (see `plant_check`) is kept beside it."""
-        path.write_text(json.dumps(self.as_dict(check), indent=1) + "\n")
+        strict_json.write(path, self.as_dict(check))
 
     @staticmethod
     def load(path: Path) -> Memory:

@@ -16,7 +16,6 @@ Two sources, labelled in every output:
 from __future__ import annotations
 
 import itertools
-import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -27,6 +26,7 @@ import numpy as np
 
 from spinal.device_sim.episode import run_episode
 from spinal.device_sim.rigs.soft_arm import workspace
+from spinal.rt import strict_json
 from spinal.tools.identify import soft_rig
 from spinal.tools.identify.soft_stiffness import plant_for
 from spinal.tools.learn.backends import Backend
@@ -168,7 +168,7 @@ class Workspace:
         js, csv = out / "workspace.json", out / "workspace.csv"
         cloud = np.round(self.tip_mm[::CLOUD_EVERY], 2).tolist()
         doc = {**self.summary(), "cloud_every": CLOUD_EVERY, "cloud_mm": cloud}
-        js.write_text(json.dumps(doc, separators=(",", ":")) + "\n")
+        strict_json.write(js, doc, indent=None, compact=True)
         table = np.column_stack([self.servo_deg, self.pressure_bar, self.tip_mm])
         header = "T1_deg,T2_deg,T3_deg,P1_bar,P2_bar,P3_bar,x_mm,y_mm,z_mm"
         np.savetxt(csv, table, delimiter=",", header=header, comments="", fmt="%.4f")
