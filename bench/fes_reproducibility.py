@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from bench.common import emit, machine
+from spinal.rt import strict_json
 
 # What an AVX2 machine's libraries would pick: numpy's dispatch below X86_V4 (AVX-512), torch's ATen
 # kernels at AVX2, MKL (torch's BLAS) and OpenBLAS (numpy's) at their AVX2 code paths.
@@ -63,7 +64,7 @@ def digest(path: Path) -> str:
                 h.update(np.ascontiguousarray(data[k]).tobytes())
     elif path.name == "trials.json":
         trials = json.loads(path.read_text())
-        h.update(json.dumps([[t["phi"], t["codes"]] for t in trials]).encode())
+        h.update(strict_json.dumps([[t["phi"], t["codes"]] for t in trials]).encode())
     else:
         h.update(path.read_bytes())
     return h.hexdigest()
@@ -133,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     print("e_abs:", doc["e_abs_deg"])
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+        strict_json.write(args.json, doc, indent=2, sort_keys=True)
     emit("fes_reproducibility", {"machine": machine(), **doc})
     return 0
 

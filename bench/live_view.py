@@ -29,6 +29,7 @@ import numpy as np
 
 from bench.common import FINGER, ROOT, emit, finger_config, machine
 from bench.loop_timing import bare_loop
+from spinal.rt import strict_json
 
 TOKEN = "bench-token"
 
@@ -64,7 +65,7 @@ def client_main(url: str, seconds: float) -> None:
 
     with FoxgloveClient(url) as client:
         client.collect(lambda ms: len(ms) >= 10, 120.0)
-        print(json.dumps({"flowing": True}), flush=True)
+        print(strict_json.dumps({"flowing": True}), flush=True)
         start_bytes, started = client.bytes_received, time.monotonic()
         got = client.collect(lambda ms: time.monotonic() - started >= seconds, seconds + 60.0)
         elapsed = time.monotonic() - started
@@ -73,7 +74,7 @@ def client_main(url: str, seconds: float) -> None:
     for m in got:
         per_topic[m.topic] = per_topic.get(m.topic, 0) + 1
     print(
-        json.dumps(
+        strict_json.dumps(
             {
                 "seconds": round(elapsed, 2),
                 "bytes_per_s": round(received / elapsed),

@@ -27,6 +27,7 @@ import numpy as np
 from bench.common import emit, machine
 from spinal.firmware_host.supervisor import RUNNING
 from spinal.policies.bundle import unpack_bundle
+from spinal.rt import strict_json
 from spinal.rt.telemetry import read_telemetry
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -169,7 +170,7 @@ def main() -> None:
     emit("pi2_realtime", figures)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(figures, indent=1) + "\n")
+        strict_json.write(args.out, figures)
 
 
 if __name__ == "__main__":

@@ -31,16 +31,24 @@ def clean(value: Any) -> Any:
     return value  # json.dumps refuses it with its own TypeError
 
 
-def dumps(value: Any, indent: int | None = None, compact: bool = False) -> str:
+def dumps(value: Any, indent: int | None = None, compact: bool = False, **options: Any) -> str:
     """One strict JSON document (raises ValueError only if `clean` missed a non-finite float);
-    `compact`: no spaces after the separators (large point clouds)."""
+    `compact`: no spaces after the separators (large point clouds); `options` go to `json.dumps`."""
+    return dumps_clean(clean(value), indent, compact, **options)
+
+
+def dumps_clean(value: Any, indent: int | None = None, compact: bool = False, **options: Any) -> str:
+    """`dumps` of a value already made plain (a hot path, e.g. the live view's messages): a non-finite
+    float left in it raises ValueError instead of being written as bare NaN."""
     separators = (",", ":") if compact else None
-    return json.dumps(clean(value), indent=indent, allow_nan=False, separators=separators)
+    return json.dumps(value, indent=indent, allow_nan=False, separators=separators, **options)
 
 
-def write(path: Path | str, value: Any, indent: int | None = 1, compact: bool = False) -> Path:
+def write(
+    path: Path | str, value: Any, indent: int | None = 1, compact: bool = False, **options: Any
+) -> Path:
     """`dumps` to a file (with a final newline), its folder made if missing."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(dumps(value, indent, compact) + "\n")
+    path.write_text(dumps(value, indent, compact, **options) + "\n")
     return path

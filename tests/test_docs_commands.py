@@ -105,11 +105,12 @@ def plus(line: str, extra: str) -> list[str]:
 
 RUN_10 = "spinal run configs/finger.toml --duration 10"
 PTY_RUN = f"spinal run configs/finger.toml --no-emulator --can slcan:{PTY}"
-FES_DOC_EVAL = (
-    "spinal evaluate fes --seed 0 --policies out/fes/policies --out out/fes/evaluation"
-    " --doc docs/results-fes.md --images docs/img"
+FES_PAGE_PPO = "spinal train ppo --seed S --backend local --surrogates out/fes-S --out out/fes-S/policies"
+FES_PAGE_EVAL = (
+    "spinal evaluate fes --seed S --policies out/fes-S/policies --surrogates out/fes-S"
+    " --out out/fes-S/evaluation --record docs/data/fes/seedS.json"
 )
-FES_DOC_PPO = "spinal train ppo --seed 0 --backend process --surrogates out/fes --out out/fes/policies"
+FES_FROM = "spinal evaluate fes --from docs/data/fes --doc docs/results-fes.md --images docs/img"
 CONTROL = (
     "spinal control list | arm | disarm | estop | rollback | activate SHA | shadow SHA|off"
     " --config configs/finger.toml"
@@ -171,17 +172,37 @@ SUBSTITUTE: dict[str, list[str]] = {
     ],
     "spinal status --config configs/finger.toml": ["spinal status --config {live} --once --json"],
     CONTROL: [f"spinal control {op} --config {{live}}" for op in CONTROL_OPS],
-    # docs/results-fes.md: the full session, at its smallest
-    "spinal sysid fes --seed 0 --out out/fes": [f"spinal sysid fes --seed 0 --out out/fes {FES_SMALL}"],
-    FES_DOC_PPO: plus(FES_DOC_PPO, "--workers 1 --subject 1 --iterations 1"),
-    "spinal tune pid --seed 0 --steps out/fes --out out/fes/policies": plus(
-        "spinal tune pid --seed 0 --steps out/fes --out out/fes/policies", "--subject 1"
-    ),
-    FES_DOC_EVAL: plus(FES_DOC_EVAL, "--subject 1 --repetitions 2"),
+    # docs/results-fes.md: one seed's whole pipeline, at its smallest (S is the seed)
+    "spinal sysid fes --seed S --out out/fes-S": [f"spinal sysid fes --seed 0 --out out/fes-0 {FES_SMALL}"],
+    FES_PAGE_PPO: [
+        "spinal train ppo --seed 0 --backend local --surrogates out/fes-0 --out out/fes-0/policies"
+        " --subject 1 --iterations 1"
+    ],
+    "spinal tune pid --seed S --steps out/fes-S --out out/fes-S/policies": [
+        "spinal tune pid --seed 0 --steps out/fes-0 --out out/fes-0/policies --subject 1"
+    ],
+    FES_PAGE_EVAL: [
+        "spinal evaluate fes --seed 0 --policies out/fes-0/policies --surrogates out/fes-0"
+        " --out out/fes-0/evaluation --record {tmp}/seed0.json --subject 1 --repetitions 2"
+    ],
+    # pages from the committed records: written into the scratch folder, never over the repository's
+    FES_FROM: [
+        "spinal evaluate fes --from {root}/docs/data/fes --doc {tmp}/page/results-fes.md"
+        " --images {tmp}/page/img"
+    ],
+    "spinal evaluate soft --from docs/data/soft": [
+        "spinal evaluate soft --from {root}/docs/data/soft --page {tmp}/page/results-soft.md"
+        " --img {tmp}/page/img"
+    ],
+    "spinal report papers": ["spinal report papers --out {tmp}/papers"],
+    "python -m bench.live_view --seconds 60": ["cd {root} && python -m bench.live_view --seconds 3"],
+    "spinal run examples/pendulum/pendulum.toml --duration 2": [
+        "spinal run {root}/examples/pendulum/pendulum.toml --duration 2 " + RT
+    ],
 }
 
-# Lines documented by the alias that another change brings.
-XFAIL = {"spinal sim serve fes --pty": "alias comes with the plug-in registry (issue 16)"}
+# Lines documented before what they need has landed (none today).
+XFAIL: dict[str, str] = {}
 
 
 def normal(text: str) -> str:
@@ -328,7 +349,7 @@ class Scratch:
             fields["target"] = self.target()
         line = template.format(**fields)
         # the shipped configs by absolute path: the scratch folder has none, as a user's folder has none
-        return re.sub(r"(?<![\w/.])configs/", f"{ROOT}/configs/", line)
+        return re.sub(r"(?<![\w/.])(configs|examples)/", rf"{ROOT}/\1/", line)
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from spinal import __version__
+from spinal.rt import strict_json
 from spinal.tools.signal_channels import (
     INFO,
     RigLayout,
@@ -110,9 +111,7 @@ def _strict(value: Any) -> Any:
 
 def _meta_record(tlm: Telemetry) -> dict[str, str]:
     """The run's header as an MCAP metadata record (string values; nested ones as strict JSON)."""
-    return {
-        k: v if isinstance(v, str) else json.dumps(_strict(v), allow_nan=False) for k, v in tlm.meta.items()
-    }
+    return {k: v if isinstance(v, str) else strict_json.dumps_clean(_strict(v)) for k, v in tlm.meta.items()}
 
 
 def _rig_stream(

@@ -11,13 +11,13 @@ Every message's log time is the t_ns of the tick it belongs to (docs/live-view.m
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from spinal.firmware_host.supervisor import SafetyState
+from spinal.rt import strict_json
 
 SIGNAL_GROUPS = ("observed", "requested", "command", "supervised")
 TABLE_OF = {
@@ -75,12 +75,12 @@ class ChannelSpec:
         return str(self.schema["title"])
 
     def schema_bytes(self) -> bytes:
-        return json.dumps(self.schema, sort_keys=True, separators=(",", ":")).encode()
+        return strict_json.dumps(self.schema, compact=True, sort_keys=True).encode()
 
 
 def encode(message: Mapping[str, Any]) -> bytes:
     """A message as compact strict JSON (non-finite floats were made null before)."""
-    return json.dumps(message, separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode()
+    return strict_json.dumps_clean(message, compact=True, ensure_ascii=False).encode()
 
 
 def _finite(value: Any) -> Any:

@@ -21,7 +21,6 @@ the goal, the plan replayed exactly) is learned on the memory beside ours, to sh
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Callable
@@ -333,8 +332,8 @@ def record(report: dict[str, Any]) -> dict[str, Any]:
 
 def dump_record(record: dict[str, Any]) -> str:
     """The record as JSON text: its header indented, each run on one line (small, and diffs run by run)."""
-    head = json.dumps({k: v for k, v in record.items() if k != "runs"}, indent=1)
-    runs = ",\n".join("  " + json.dumps(r, separators=(",", ":")) for r in record["runs"])
+    head = strict_json.dumps({k: v for k, v in record.items() if k != "runs"}, indent=1)
+    runs = ",\n".join("  " + strict_json.dumps(r, compact=True) for r in record["runs"])
     return head[:-2] + ',\n "runs": [\n' + runs + "\n ]\n}\n"
 
 

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from spinal.rt import strict_json
 from spinal.tools.fes import store
 from spinal.tools.fes.session import TaskResult
 from spinal.tools.fes.tasks import TASKS, subject_tasks
@@ -152,13 +153,12 @@ def run_record(
 
 def write(path: Path, record: dict[str, Any]) -> Path:
     """The record as compact JSON, one line (it is data, not a document; the page is the document)."""
-    import json
 
     from spinal.policies.bundle import atomic_write
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, (json.dumps(record, separators=(",", ":"), sort_keys=True) + "\n").encode())
+    atomic_write(path, (strict_json.dumps(record, compact=True, sort_keys=True) + "\n").encode())
     return path
 
 
